@@ -62,8 +62,8 @@ class MetaTrainer:
             (entries ``loss*`` are summed); the inner-loop loss, on data collected with ``params``.
         query_loss: ``query_loss(params, task)`` → the same; evaluated at the adapted params.
         config: a :class:`MetaTrainerConfig`; keyword ``overrides`` replace its fields.
-        meta_optimizer: a torch optimizer over ``module``'s parameters, replacing the one built
-            from the config (``meta_optimizer``, ``meta_lr``).
+        optimizer: a torch optimizer over ``module``'s parameters, replacing the one the
+            config describes (``meta_optimizer``, ``meta_lr``); e.g. one with per-group rates.
         meta_weights: a :class:`MetaWeights` replacing the one built from ``config.weights``.
 
     Examples:
@@ -91,7 +91,7 @@ class MetaTrainer:
         query_loss: TaskLoss,
         config: MetaTrainerConfig | None = None,
         *,
-        meta_optimizer: torch.optim.Optimizer | None = None,
+        optimizer: torch.optim.Optimizer | None = None,
         meta_weights: MetaWeights | None = None,
         **overrides: Any,
     ) -> None:
@@ -119,13 +119,13 @@ class MetaTrainer:
         self.support_loss = support_loss
         self.query_loss = query_loss
 
-        if meta_optimizer is None:
+        if optimizer is None:
             trainable = [p for p in params if p.requires_grad]
             if config.meta_optimizer == "sgd":
-                meta_optimizer = torch.optim.SGD(trainable, lr=config.meta_lr)
+                optimizer = torch.optim.SGD(trainable, lr=config.meta_lr)
             else:
-                meta_optimizer = torch.optim.Adam(trainable, lr=config.meta_lr)
-        self.meta_optimizer = meta_optimizer
+                optimizer = torch.optim.Adam(trainable, lr=config.meta_lr)
+        self.meta_optimizer = optimizer
 
         if meta_weights is None:
             wcfg = config.weights
