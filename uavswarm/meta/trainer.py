@@ -61,7 +61,8 @@ class MetaTrainer:
         support_loss: ``support_loss(params, task)`` → scalar tensor or TorchRL loss terms
             (entries ``loss*`` are summed); the inner-loop loss, on data collected with ``params``.
         query_loss: ``query_loss(params, task)`` → the same; evaluated at the adapted params.
-        config: a :class:`MetaTrainerConfig`; keyword ``overrides`` replace its fields.
+        config: a :class:`MetaTrainerConfig`; keyword ``overrides`` replace its fields
+            (``weights={"lr": 0.01}`` replaces only the named weight settings).
         optimizer: a torch optimizer over ``module``'s parameters, replacing the one the
             config describes (``meta_optimizer``, ``meta_lr``); e.g. one with per-group rates.
         meta_weights: a :class:`MetaWeights` replacing the one built from ``config.weights``.
@@ -96,6 +97,9 @@ class MetaTrainer:
         **overrides: Any,
     ) -> None:
         config = config if config is not None else MetaTrainerConfig()
+        if isinstance(overrides.get("weights"), Mapping):
+            # A partial table, merged onto the config's own weight settings.
+            overrides["weights"] = config.weights.replace(**overrides["weights"])
         if overrides:
             config = config.replace(**overrides)
         self.config = config
