@@ -1,0 +1,38 @@
+"""MADDPG for the UAV swarm from TorchRL parts (paper §4.1, Algorithm 2).
+
+Layers, bottom up: :mod:`~uavswarm.maddpg.config` (typed Table 3 configs),
+:mod:`~uavswarm.maddpg.models` (per-group actors, centralized critics),
+:mod:`~uavswarm.maddpg.losses` (``DDPGLoss`` per group with joint-action targets),
+:mod:`~uavswarm.maddpg.exploration` (OU noise), :mod:`~uavswarm.maddpg.learner` (optimisers,
+target updates, functional loss), :mod:`~uavswarm.maddpg.replay_factory` (the four replay
+arms) and :mod:`~uavswarm.maddpg.trainer` (collector loop, logging, checkpoints).
+"""
+
+from uavswarm.maddpg.config import (
+    ExplorationConfig,
+    LoggerConfig,
+    MADDPGConfig,
+    NetworkConfig,
+    RecipeConfig,
+    ReplayConfig,
+    TrainConfig,
+)
+from uavswarm.maddpg.learner import MADDPGLearner
+from uavswarm.maddpg.losses import MADDPGGroupLoss, MADDPGLoss
+from uavswarm.maddpg.models import GroupSpec, build_actor, build_critic
+
+__all__ = [
+    "ExplorationConfig",
+    "GroupSpec",
+    "LoggerConfig",
+    "MADDPGConfig",
+    "MADDPGGroupLoss",
+    "MADDPGLearner",
+    "MADDPGLoss",
+    "NetworkConfig",
+    "RecipeConfig",
+    "ReplayConfig",
+    "TrainConfig",
+    "build_actor",
+    "build_critic",
+]

@@ -1,0 +1,334 @@
+"""Typed configs of the MADDPG learner, its replay, exploration, loop and logging.
+
+Each component of :mod:`uavswarm.maddpg` reads one small :class:`uavswarm.config.Config`
+dataclass whose defaults are the paper's Table 3 numbers (cited per field). A recipe
+(:class:`RecipeConfig`, one TOML file in ``recipes/``) nests them as tables; the meta-trainer
+reuses the same network/MADDPG/replay configs. Ranges are checked on construction, so a bad
+value fails with a one-line :class:`uavswarm.config.ConfigError` before any work starts.
+
+How Table 3's "batch size 1,024 / minibatch size 32" is read here: the collector gathers
+``frames_per_batch = 1024`` transitions (env steps × parallel battles) per iteration, and each
+gradient step samples a ``minibatch_size = 32`` minibatch from the replay buffer;
+``updates_per_batch = 1024 / 32 = 32`` gradient steps follow each collection, so on average
+every new transition is replayed once before the next collection.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from uavswarm.config import Config, ConfigError, check_choice, check_range
+
+__all__ = [
+    "NetworkConfig",
+    "MADDPGConfig",
+    "ExplorationConfig",
+    "ReplayConfig",
+    "TrainConfig",
+    "LoggerConfig",
+    "EvalConfig",
+    "RecipeConfig",
+    "REPLAY_ARMS",
+]
+
+#: The four replay arms of the paper's Fig. 8-9: (sampler, writer).
+REPLAY_ARMS = {
+    "rtd+forgetting": ("rtd", "forgetting"),
+    "rtd+fifo": ("rtd", "fifo"),
+    "per": ("per", "fifo"),
+    "uniform": ("uniform", "fifo"),
+}
+
+
+@dataclasses.dataclass
+class NetworkConfig(Config):
+    """Actor and critic network shapes (§5.1: MLP, three hidden ReLU layers).
+
+    Args:
+        hidden: widths of the hidden layers of every actor and critic (the paper gives the
+            depth, three, not the widths; 64 follows the original MADDPG code).
+        share_actor_params: one actor network per group instead of one per UAV.
+        share_critic_params: one critic network per group instead of one per UAV.
+
+    Examples:
+        >>> NetworkConfig().hidden
+        (64, 64, 64)
+    """
+
+    # TOML arrays arrive as lists; accepted and normalised to a tuple in check().
+    hidden: tuple[int, ...] | list[int] = (64, 64, 64)
+    share_actor_params: bool = False
+    share_critic_params: bool = False
+
+    def check(self) -> None:
+        self.hidden = tuple(self.hidden)
+        if len(self.hidden) == 0:
+            raise ConfigError("hidden=() must list at least one layer width")
+        for width in self.hidden:
+            check_range("hidden", width, 1)
+
+
+@dataclasses.dataclass
+class MADDPGConfig(Config):
+    """Losses and optimisation of MADDPG (§4.1, Algorithm 2, Table 3).
+
+    Args:
+        gamma: discount factor (Table 3: 0.95).
+        actor_lr: Adam learning rate of the actors (Table 3: 1e-4).
+        critic_lr: Adam learning rate of the critics (Table 3: 5e-4).
+        tau: soft target update ``θ' ← τθ + (1-τ)θ'`` (Table 3: 0.01).
+        minibatch_size: transitions per gradient step (Table 3: 32).
+        updates_per_batch: gradient steps after each collected batch (1024 / 32).
+        max_grad_norm: gradient-norm clip per optimiser step; 0 disables clipping.
+        loss_function: critic regression loss, ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
+        td_error_reduction: how the per-UAV ``|δ|`` of one transition become its single
+            priority, ``"max"`` (TorchRL's PER default) or ``"mean"``.
+        use_is_weights: weight the losses by the sampler's importance weights when it
+            returns them (PER with β).
+
+    Examples:
+        >>> MADDPGConfig().gamma
+        0.95
+    """
+
+    gamma: float = 0.95
+    actor_lr: float = 1e-4
+    critic_lr: float = 5e-4
+    tau: float = 0.01
+    minibatch_size: int = 32
+    updates_per_batch: int = 32
+    max_grad_norm: float = 10.0
+    loss_function: str = "l2"
+    td_error_reduction: str = "max"
+    use_is_weights: bool = True
+
+    def check(self) -> None:
+        check_range("gamma", self.gamma, 0.0, 1.0)
+        check_range("actor_lr", self.actor_lr, 0.0, low_open=True)
+        check_range("critic_lr", self.critic_lr, 0.0, low_open=True)
+        check_range("tau", self.tau, 0.0, 1.0, low_open=True)
+        check_range("minibatch_size", self.minibatch_size, 1)
+        check_range("updates_per_batch", self.updates_per_batch, 0)
+        check_range("max_grad_norm", self.max_grad_norm, 0.0)
+        check_choice("loss_function", self.loss_function, ("l2", "l1", "smooth_l1"))
+        check_choice("td_error_reduction", self.td_error_reduction, ("max", "mean"))
+
+
+@dataclasses.dataclass
+class ExplorationConfig(Config):
+    """Ornstein–Uhlenbeck action noise (Table 3: "Act noise: Uhlenbeck-Ornstein").
+
+    The discrete OU step is ``x ← x + θ(μ - x)dt + σ√dt·N(0, 1)`` per UAV and action
+    column, reset at the start of each battle, scaled by ``eps`` that anneals linearly
+    from ``eps_init`` to ``eps_end`` over ``annealing_frames`` collected frames. With the
+    defaults (dt = 1, one env step) the stationary noise std is
+    ``σ / sqrt(2θ - θ²) ≈ 0.38`` of the ``[-1, 1]`` action box with a correlation time of
+    about 7 steps; TorchRL's default dt = 0.01 would barely move within a battle.
+
+    Args:
+        theta, sigma, mu, dt: OU parameters.
+        eps_init, eps_end: noise scale at the start / end of annealing.
+        annealing_frames: frames over which ``eps`` decays; 0 keeps ``eps_init``.
+    """
+
+    theta: float = 0.15
+    sigma: float = 0.2
+    mu: float = 0.0
+    dt: float = 1.0
+    eps_init: float = 1.0
+    eps_end: float = 0.1
+    annealing_frames: int = 1_000_000
+
+    def check(self) -> None:
+        check_range("theta", self.theta, 0.0)
+        check_range("sigma", self.sigma, 0.0)
+        check_range("dt", self.dt, 0.0, low_open=True)
+        check_range("eps_init", self.eps_init, 0.0)
+        check_range("eps_end", self.eps_end, 0.0, self.eps_init)
+        check_range("annealing_frames", self.annealing_frames, 0)
+
+
+@dataclasses.dataclass
+class ReplayConfig(Config):
+    """Which replay arm (sampler × writer) and its parameters (§4.3, Table 3).
+
+    Args:
+        sampler: ``"rtd"`` (Reward-TD ranks, eq. 21–26), ``"per"`` (TorchRL's TD-error
+            ``PrioritizedSampler``) or ``"uniform"``.
+        writer: ``"forgetting"`` (evict lowest priority first) or ``"fifo"``. The forgetting
+            writer is only meaningful with the ``rtd`` sampler.
+        capacity: buffer size (Table 3: 1e5).
+        rho, eta, eps, psi: Reward-TD parameters (Table 3: 0.4, 1, 1e-4, 10).
+        rtd_beta: importance-sampling exponent of the Reward-TD sampler (None: no weights).
+        alpha: PER exponent (Table 3: "prioritized experience replay parameter" 0.6).
+        per_beta: PER importance-sampling exponent (paper silent; 0.4 as in Schaul et al.).
+        per_eps: PER priority floor.
+    """
+
+    sampler: str = "rtd"
+    writer: str = "forgetting"
+    capacity: int = 100_000
+    rho: float = 0.4
+    eta: float = 1.0
+    eps: float = 1e-4
+    psi: int = 10
+    rtd_beta: float | None = None
+    alpha: float = 0.6
+    per_beta: float = 0.4
+    per_eps: float = 1e-4
+
+    def check(self) -> None:
+        check_choice("sampler", self.sampler, ("rtd", "per", "uniform"))
+        check_choice("writer", self.writer, ("forgetting", "fifo"))
+        if self.writer == "forgetting" and self.sampler != "rtd":
+            raise ConfigError(
+                f"writer='forgetting' needs sampler='rtd' (its eviction order), got sampler={self.sampler!r}"
+            )
+        check_range("capacity", self.capacity, 1)
+        check_range("rho", self.rho, 0.0, 1.0)
+        check_range("eta", self.eta, 0.0)
+        check_range("eps", self.eps, 0.0, low_open=True)
+        check_range("psi", self.psi, 0)
+        if self.rtd_beta is not None:
+            check_range("rtd_beta", self.rtd_beta, 0.0)
+        check_range("alpha", self.alpha, 0.0)
+        check_range("per_beta", self.per_beta, 0.0)
+        check_range("per_eps", self.per_eps, 0.0, low_open=True)
+
+    @classmethod
+    def arm(cls, name: str, **overrides) -> "ReplayConfig":
+        """The config of one named arm of Fig. 8–9 (see :data:`REPLAY_ARMS`).
+
+        Examples:
+            >>> ReplayConfig.arm("per").sampler
+            'per'
+        """
+        check_choice("replay arm", name, REPLAY_ARMS)
+        sampler, writer = REPLAY_ARMS[name]
+        return cls(sampler=sampler, writer=writer, **overrides)
+
+
+@dataclasses.dataclass
+class TrainConfig(Config):
+    """The off-policy loop: environment, collector sizes, budget, checkpoints.
+
+    Args:
+        scenario: scenario name for training (``train-1``, ``train-2``, ``test-1``,
+            ``test-2``, ``random``).
+        num_envs: parallel battles in the vectorized env.
+        frames_per_batch: transitions collected per iteration (Table 3 "batch size" 1024).
+        total_frames: training budget in env frames (one frame = one battle step).
+        init_random_frames: frames collected with uniformly random actions before learning.
+        warmup_frames: no gradient step until the buffer holds this many transitions.
+        device: torch device of env, networks and buffer.
+        seed: seeds torch, the env and the buffer.
+        eval_every: evaluate (no noise) every this many iterations; 0 disables.
+        eval_battles: battles per evaluation.
+        checkpoint_every: save a checkpoint every this many iterations; 0 disables.
+        keep_checkpoints: how many complete checkpoints to keep.
+        progress_bar: show a tqdm bar.
+    """
+
+    scenario: str = "train-1"
+    num_envs: int = 64
+    frames_per_batch: int = 1024
+    total_frames: int = 1_000_000
+    init_random_frames: int = 0
+    warmup_frames: int = 1024
+    device: str = "cpu"
+    seed: int = 0
+    eval_every: int = 50
+    eval_battles: int = 64
+    checkpoint_every: int = 100
+    keep_checkpoints: int = 2
+    progress_bar: bool = True
+
+    def check(self) -> None:
+        check_range("num_envs", self.num_envs, 1)
+        check_range("frames_per_batch", self.frames_per_batch, 1)
+        if self.frames_per_batch % self.num_envs:
+            raise ConfigError(
+                f"frames_per_batch={self.frames_per_batch} must be a multiple of num_envs={self.num_envs}"
+            )
+        check_range("total_frames", self.total_frames, 1)
+        check_range("init_random_frames", self.init_random_frames, 0)
+        check_range("warmup_frames", self.warmup_frames, 0)
+        check_range("eval_every", self.eval_every, 0)
+        check_range("eval_battles", self.eval_battles, 1)
+        check_range("checkpoint_every", self.checkpoint_every, 0)
+        check_range("keep_checkpoints", self.keep_checkpoints, 1)
+        if not (self.device == "cpu" or self.device.startswith("cuda") or self.device == "mps"):
+            raise ConfigError(f"device={self.device!r} is not a torch device ('cpu', 'cuda', 'cuda:N')")
+
+
+@dataclasses.dataclass
+class LoggerConfig(Config):
+    """Where metrics go (:mod:`torchrl.record.loggers`).
+
+    Args:
+        backend: ``"csv"`` (default, no network), ``"wandb"`` or ``"none"``.
+        log_dir: root folder of runs (CSV files, W&B offline files, checkpoints).
+        exp_name: run name; empty means ``<scenario>-<replay arm>-seed<seed>``.
+        wandb_mode: ``"offline"`` (default) or ``"online"``.
+        wandb_project: W&B project name.
+    """
+
+    backend: str = "csv"
+    log_dir: str = "runs"
+    exp_name: str = ""
+    wandb_mode: str = "offline"
+    wandb_project: str = "uavswarm"
+
+    def check(self) -> None:
+        check_choice("backend", self.backend, ("csv", "wandb", "none"))
+        check_choice("wandb_mode", self.wandb_mode, ("offline", "online"))
+
+
+@dataclasses.dataclass
+class EvalConfig(Config):
+    """Final evaluation of a recipe (Table 4 metrics).
+
+    Args:
+        scenarios: scenario names to evaluate on after training.
+        battles: battles per scenario.
+        seed: evaluation seed (separate from the training seed).
+    """
+
+    scenarios: tuple[str, ...] | list[str] = ("train-1", "train-2", "test-1", "test-2")
+    battles: int = 256
+    seed: int = 12345
+
+    def check(self) -> None:
+        self.scenarios = tuple(self.scenarios)
+        check_range("battles", self.battles, 1)
+
+
+@dataclasses.dataclass
+class RecipeConfig(Config):
+    """A whole MADDPG experiment: one TOML file in ``recipes/``.
+
+    Tables: ``[train]``, ``[maddpg]``, ``[network]``, ``[exploration]``, ``[replay]``,
+    ``[logger]``, ``[eval]``; ``name`` and ``description`` at top level.
+
+    Examples:
+        >>> cfg = RecipeConfig.from_dict({"replay": {"sampler": "uniform", "writer": "fifo"}})
+        >>> cfg.replay.sampler, cfg.maddpg.gamma
+        ('uniform', 0.95)
+    """
+
+    name: str = "maddpg"
+    description: str = ""
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    maddpg: MADDPGConfig = dataclasses.field(default_factory=MADDPGConfig)
+    network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
+    replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
+    logger: LoggerConfig = dataclasses.field(default_factory=LoggerConfig)
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+
+    def check(self) -> None:
+        if self.replay.capacity < self.maddpg.minibatch_size:
+            raise ConfigError(
+                f"replay.capacity={self.replay.capacity} is smaller than maddpg.minibatch_size={self.maddpg.minibatch_size}"
+            )
