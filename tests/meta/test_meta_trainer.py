@@ -263,3 +263,18 @@ def test_end_to_end_meta_training_reduces_post_adaptation_query_loss(weighting):
     assert after["post_adapt_loss"] < 0.5 * before["post_adapt_loss"]
     # The learned initialization is one that adapts: a few inner steps help it on new tasks.
     assert after["post_adapt_loss"] < after["pre_adapt_loss"]
+
+
+def test_zero_inner_steps_is_weighted_joint_training():
+    """inner_steps=0: no adaptation, the meta step is ξ − β Σ_k W_k ∇L_q,k(ξ) and no support loss is logged."""
+    torch.manual_seed(5)
+    net = nn.Linear(1, 1).to(DT)
+    tasks = _linear_tasks(2, seed=17)
+    support, query = _mse_pair(net)
+    trainer = MetaTrainer(net, tasks, support, query, num_tasks=2, inner_steps=0, meta_lr=0.1, weighting="uniform")
+    before = [p.detach().clone() for p in net.parameters()]
+    grads = torch.autograd.grad(0.5 * (query(params_of(net), tasks[0]) + query(params_of(net), tasks[1])), list(net.parameters()))
+    metrics = trainer.step()
+    for p, p0, g in zip(net.parameters(), before, grads):
+        torch.testing.assert_close(p.detach(), p0 - 0.1 * g, rtol=1e-12, atol=1e-14)
+    assert "support_loss_mean" not in metrics and "support_loss_0" not in metrics
