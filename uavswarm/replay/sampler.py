@@ -1,0 +1,503 @@
+"""The Reward-TD prioritized sampler with forgetting (paper §4.3, eq. 21–26, Algorithm 2).
+
+This is the replay layer's core: a :class:`torchrl.data.replay_buffers.Sampler` that any
+TorchRL buffer (``ReplayBuffer``, ``TensorDictReplayBuffer``, our
+:class:`~uavswarm.replay.RewardTDReplayBuffer`) can use in place of ``PrioritizedSampler``.
+It ranks every stored transition twice — by TD priority ``|δ| + ε`` (eq. 21) and by reward
+priority ``r + ε`` (eq. 22) — combines the ranks (eq. 23), turns them into priorities
+``(1/rank_C)^η`` (eq. 24) and probabilities (eq. 25), and zeroes the probability of any item
+sampled more than ``ψ`` times (eq. 26). Rewards are read from the stored data when items are
+written; TD errors arrive through ``update_priority`` exactly as for TorchRL's PER. The ranks
+are exact after every update and maintained incrementally (see :mod:`uavswarm.replay._ranks`),
+so a sample + update cycle costs about what TorchRL's C++ segment tree costs.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from pathlib import Path
+from typing import Any, Literal, Sequence
+
+import torch
+from tensordict import is_tensor_collection
+from torchrl.data.replay_buffers.samplers import Sampler
+from torchrl.data.replay_buffers.storages import Storage
+
+from uavswarm.config import ConfigError, check_choice, check_range
+from uavswarm.replay._ranks import IncrementalRanks
+
+__all__ = ["RewardTDPrioritizedSampler"]
+
+NestedKey = str | tuple[str, ...]
+
+# float32 represents every integer rank exactly up to 2**24.
+_MAX_CAPACITY = 2**24
+_STATE_FILE = "reward_td_sampler.pt"
+
+
+def _check_real(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or math.isnan(value):
+        raise ConfigError(f"{name}={value!r} must be a real number")
+    return float(value)
+
+
+def _as_key_list(reward_key: NestedKey | Sequence[NestedKey]) -> list[NestedKey]:
+    """One nested key (``"reward"``, ``("next", "reward")``) or a list of them."""
+    if isinstance(reward_key, str):
+        return [reward_key]
+    if isinstance(reward_key, tuple) and reward_key and all(isinstance(k, str) for k in reward_key):
+        return [reward_key]
+    if isinstance(reward_key, list) and reward_key:
+        keys = []
+        for key in reward_key:
+            keys.extend(_as_key_list(key) if not isinstance(key, list) else [None])
+        if all(k is not None for k in keys):
+            return keys
+    raise ConfigError(
+        f"reward_key={reward_key!r} must be a key (str or tuple of str) or a non-empty list of keys"
+    )
+
+
+class RewardTDPrioritizedSampler(Sampler):
+    r"""Reward-TD prioritized sampling with a forgetting threshold (paper eq. 21–26).
+
+    For the ``n`` items in storage:
+
+    * ``P_T(i) = |δ_i| + ε`` (eq. 21) and ``P_r(i) = r_i + ε`` (eq. 22);
+    * ``rank_T``, ``rank_r``: descending competition ranks, ``rank(i) = 1 + #{j: P(j) > P(i)}``
+      — rank 1 is the largest, equal priorities share the smallest rank, slot order never
+      matters;
+    * ``rank_C = ρ·rank_r + (1−ρ)·rank_T`` (eq. 23), ``P_C = (1/rank_C)^η`` (eq. 24);
+    * ``p_i ∝ P_C(i)`` if ``m_i ≤ ψ`` else ``0`` (eq. 25–26), ``m_i`` = times item ``i`` was
+      drawn since it was written. Ranks are taken over all stored items, forgotten ones
+      included (as in the paper, eq. 26 zeroes ``p_i`` after eq. 25); the remaining mass is
+      renormalized for drawing.
+
+    Rewards are read from the stored data the first time the sampler touches newly written
+    items (``sample``, ``update_priority``, eviction); a list of reward keys, or rewards with
+    extra (agent) dimensions, are averaged: mean over each key's trailing dimensions, then mean
+    over keys. New items enter with ``P_T`` equal to the current maximum stored ``P_T``
+    (``1 + ε`` in an empty buffer), as in PER. TD priorities given to
+    :meth:`update_priority` are aggregated the same way (``|·|`` first, then the mean over
+    trailing dimensions). TorchRL's DQN/DDPG losses write ``δ²`` as ``"td_error"``; ranks are
+    invariant under that monotone map for one agent.
+
+    When every stored item is forgotten, ``when_all_forgotten="reset"`` (default) starts a new
+    round: all counts ``m_i`` are set to 0 and sampling goes on; ``"raise"`` raises a
+    ``RuntimeError`` instead (and :meth:`can_sample` turns ``False``).
+
+    Importance weights (``beta`` not ``None``) follow TorchRL's ``PrioritizedSampler``:
+    ``w_i = (p_i / min_j p_j)^{-β}`` over the sampleable items, returned as
+    ``info["priority_weight"]`` so that ``DQNLoss``/``DDPGLoss`` weight their losses.
+
+    Args:
+        max_capacity: number of storage slots (the storage's ``max_size``), at most ``2**24``.
+
+    Keyword Args:
+        rho: ρ in ``[0, 1]``, weight of the reward rank (Table 3: 0.4). ``0`` = TD only.
+        eta: η ≥ 0, priority exponent (Table 3: 1). ``0`` = uniform over unforgotten items.
+        eps: ε > 0 added to both priorities (Table 3: 1e-4).
+        psi: ψ ≥ 0, forgetting threshold on the sample count (Table 3: 10); ``math.inf``
+            disables forgetting.
+        beta: importance-sampling exponent ≥ 0, or ``None`` (default) for no weights.
+        reward_key: nested key of the reward in the stored data, e.g. ``"reward"``,
+            ``("next", "reward")``, ``("next", "attack", "reward")``, or a list of such keys.
+        when_all_forgotten: ``"reset"`` or ``"raise"`` (see above).
+        device: device of the sampler's tensors (default CPU; use the storage's device).
+        fold_every: speed knob of the rank engine; results do not depend on it.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, ReplayBuffer
+        >>> from uavswarm.replay import RewardTDPrioritizedSampler
+        >>> sampler = RewardTDPrioritizedSampler(100, psi=5, beta=0.4)
+        >>> rb = ReplayBuffer(storage=LazyTensorStorage(100), sampler=sampler, batch_size=8)
+        >>> rb.extend(TensorDict({"obs": torch.randn(10, 3), "reward": torch.arange(10.)}, [10]))
+        tensor([0, 1, 2, 3, 4, 5, 6, 7, 8, 9])
+        >>> batch, info = rb.sample(return_info=True)
+        >>> sorted(info)
+        ['index', 'priority_weight']
+        >>> rb.update_priority(info["index"], torch.rand(8))  # |δ| of the sampled items
+        >>> sampler.probabilities().sum().item()
+        1.0
+    """
+
+    reduction = "mean"  # read by TensorDictReplayBuffer when it reduces priorities itself
+
+    def __init__(
+        self,
+        max_capacity: int,
+        *,
+        rho: float = 0.4,
+        eta: float = 1.0,
+        eps: float = 1e-4,
+        psi: float = 10,
+        beta: float | None = None,
+        reward_key: NestedKey | Sequence[NestedKey] = "reward",
+        when_all_forgotten: Literal["reset", "raise"] = "reset",
+        device: torch.device | str | None = None,
+        fold_every: int = 4,
+    ) -> None:
+        if isinstance(max_capacity, bool) or not isinstance(max_capacity, numbers.Integral):
+            raise ConfigError(f"max_capacity={max_capacity!r} must be an int")
+        check_range("max_capacity", int(max_capacity), 1, _MAX_CAPACITY)
+        rho, eta, eps, psi = (_check_real(n, v) for n, v in (("rho", rho), ("eta", eta), ("eps", eps), ("psi", psi)))
+        check_range("rho", rho, 0.0, 1.0)
+        check_range("eta", eta, 0.0)
+        check_range("eps", eps, 0.0, low_open=True)
+        check_range("psi", psi, 0.0)
+        if beta is not None:
+            beta = _check_real("beta", beta)
+            check_range("beta", beta, 0.0)
+        check_choice("when_all_forgotten", when_all_forgotten, ("reset", "raise"))
+        if isinstance(fold_every, bool) or not isinstance(fold_every, int):
+            raise ConfigError(f"fold_every={fold_every!r} must be an int")
+        check_range("fold_every", fold_every, 1)
+        self._max_capacity = int(max_capacity)
+        self.rho, self.eta, self.eps, self.psi, self.beta = rho, eta, eps, psi, beta
+        self.reward_keys = _as_key_list(reward_key)
+        self.when_all_forgotten = when_all_forgotten
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self._td = IncrementalRanks(self._max_capacity, self.device, fold_every)
+        self._reward = IncrementalRanks(self._max_capacity, self.device, fold_every)
+        self._count = torch.zeros(self._max_capacity, dtype=torch.int32, device=self.device)
+        # ρ·rank_r for sampleable slots, -inf otherwise: rank_C = -inf gives P_C = 0 and lets
+        # max(rank_C) find the least likely sampleable item for the importance weights.
+        self._base = torch.full((self._max_capacity,), -math.inf, device=self.device)
+        self._stamp = torch.zeros(self._max_capacity, dtype=torch.int64, device=self.device)
+        self._next_stamp = 0
+        self._pending: list[torch.Tensor] = []
+
+    # -- TorchRL Sampler API -------------------------------------------------------------------
+    @property
+    def max_size(self) -> int:
+        return self._max_capacity
+
+    @property
+    def default_priority(self) -> float:
+        """The ``|δ|`` a newly written item gets: the current maximum, or 1 when empty."""
+        top = self._td.max_value()
+        return 1.0 if top is None else top - self.eps
+
+    def add(self, index: int | torch.Tensor) -> None:
+        self._mark_written(index)
+
+    def extend(self, index: torch.Tensor) -> None:
+        self._mark_written(index)
+
+    def mark_update(self, index: int | torch.Tensor, *, storage: Storage | None = None) -> None:
+        """Slots whose content changed are treated as new items (count 0, default TD priority)."""
+        self._mark_written(index)
+
+    def _sampleable_count(self, storage: Storage, batch_size: int) -> int:
+        self._flush(storage)
+        if self.when_all_forgotten == "reset":
+            return self._td.n
+        return int(self._live_mask().sum())
+
+    @torch.no_grad()
+    def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        self._flush(storage)
+        if self._td.n == 0:
+            raise RuntimeError("Cannot sample from an empty storage.")
+        hi = self._td.hi
+        rank_c, _, cdf = self._combined(hi)
+        total = cdf[-1]
+        if total <= 0:  # every stored item is forgotten
+            if self.when_all_forgotten == "raise":
+                raise RuntimeError(
+                    f"all {self._td.n} stored items are forgotten (sampled more than psi={self.psi:g} "
+                    "times); write new data or use when_all_forgotten='reset'"
+                )
+            self._count.zero_()
+            self._rebuild_base()
+            rank_c, _, cdf = self._combined(hi)
+            total = cdf[-1]
+        mass = torch.rand(batch_size, generator=self._rng, dtype=torch.float64, device=self.device) * total
+        index = torch.searchsorted(cdf, mass, right=True)
+        # u·total may round up to total: clamp to the last slot with positive mass, never past it.
+        last = torch.searchsorted(cdf, total.reshape(1), right=False)
+        index = torch.minimum(index, last)
+        info: dict[str, torch.Tensor] = {}
+        if self.beta is not None:
+            sampled_rank = rank_c[index]
+            # (p_i / p_min)^-β with p ∝ rank_C^-η: ((rank_C(i) / max rank_C))^(η·β).
+            info["priority_weight"] = (sampled_rank / rank_c.max()).pow(self.eta * self.beta)
+        self._count.index_add_(0, index, torch.ones_like(index, dtype=torch.int32))
+        counts = self._count[index]
+        self._base[index] = torch.where(counts > self.psi, -math.inf, self._base[index])
+        return index, info
+
+    @torch.no_grad()
+    def update_priority(
+        self,
+        index: int | torch.Tensor,
+        priority: float | torch.Tensor,
+        *,
+        storage: Storage | None = None,
+    ) -> None:
+        """Set the TD priority ``P_T = |priority| + ε`` of the items at ``index``.
+
+        Args:
+            index: slot indices, ``(B,)`` (``-1`` entries are ignored, as in TorchRL).
+            priority: ``|δ|`` per item: a scalar, ``(B,)``, or ``(B, ...)`` per-agent values
+                (absolute value, then mean over the trailing dimensions). Duplicate indices
+                keep the last value.
+
+        Keyword Args:
+            storage: the buffer's storage; needed when newly written items are pending
+                (``ReplayBuffer.update_priority`` always passes it).
+        """
+        if self._pending:
+            if storage is None:
+                raise RuntimeError(
+                    "update_priority needs storage= while newly written items are pending "
+                    "(their rewards are read from it)"
+                )
+            self._flush(storage)
+        if isinstance(index, tuple):
+            raise ValueError("RewardTDPrioritizedSampler supports 1-D storages only (got a tuple index)")
+        index = torch.as_tensor(index, device=self.device).long()
+        if index.ndim > 1:
+            raise ValueError(f"index must be 1-D slot indices, got shape {tuple(index.shape)}")
+        index = index.reshape(-1)
+        priority = torch.as_tensor(priority, device=self.device).detach().to(torch.float32)
+        if priority.numel() == 1:
+            priority = priority.reshape(1).expand(index.numel())
+        else:
+            if priority.shape[0] != index.numel() or priority.numel() % index.numel():
+                raise ValueError(
+                    f"priority of shape {tuple(priority.shape)} does not match {index.numel()} indices"
+                )
+            priority = priority.reshape(index.numel(), -1).abs().mean(1)
+        keep = index >= 0
+        if not bool(keep.all()):
+            index, priority = index[keep], priority[keep]
+        if index.numel() == 0:
+            return
+        if bool((index >= self._max_capacity).any()) or not bool(self._td.occupied[index].all()):
+            raise IndexError(f"update_priority: some of the slots {index.tolist()[:8]}... hold no data")
+        if not bool(torch.isfinite(priority).all()):
+            raise ValueError("update_priority: priority contains NaN or inf")
+        slots, last = _unique_last(index)
+        self._td.replace(slots, priority[last].abs() + self.eps)
+
+    # -- introspection -------------------------------------------------------------------------
+    @torch.no_grad()
+    def probabilities(self, storage: Storage | None = None) -> torch.Tensor:
+        """Sampling probabilities ``p'_i`` (eq. 25–26) of slots ``0..n-1``, float64.
+
+        Args:
+            storage: pass it to fold in items written since the last sample/update.
+        """
+        if storage is not None:
+            self._flush(storage)
+        hi = self._td.hi
+        if hi == 0:
+            return torch.zeros(0, dtype=torch.float64, device=self.device)
+        _, p, cdf = self._combined(hi)
+        total = cdf[-1]
+        p = p.to(torch.float64).clamp_min_(0.0)  # -0.0 -> 0.0
+        return p / total if total > 0 else p
+
+    def ranks(self) -> dict[str, torch.Tensor]:
+        """Current ``rank_T``, ``rank_r`` (int32) and sample counts ``m`` of slots ``0..n-1``."""
+        hi = self._td.hi
+        return {
+            "rank_td": self._td.rank[:hi].clone(),
+            "rank_reward": self._reward.rank[:hi].clone(),
+            "count": self._count[:hi].clone(),
+        }
+
+    def priorities(self) -> dict[str, torch.Tensor]:
+        """Stored ``P_T = |δ|+ε`` and ``P_r = r+ε`` (float32) of slots ``0..n-1``."""
+        hi = self._td.hi
+        return {"td": self._td.values[:hi].clone(), "reward": self._reward.values[:hi].clone()}
+
+    @torch.no_grad()
+    def eviction_order(self, k: int, storage: Storage | None = None) -> torch.Tensor:
+        """The ``k`` slots with the lowest sampling priority ``p'``, lowest first.
+
+        Forgotten items (``p' = 0``) come first; ties are broken oldest-written first (FIFO).
+        Used by :class:`~uavswarm.replay.ForgettingWriter`.
+        """
+        if storage is not None:
+            self._flush(storage)
+        n, hi = self._td.n, self._td.hi
+        if not 0 <= k <= n:
+            raise ValueError(f"cannot evict k={k} of {n} stored items")
+        if k == 0:
+            return torch.zeros(0, dtype=torch.long, device=self.device)
+        _, p, _ = self._combined(hi)
+        p = p.clamp_min(0.0)
+        p = torch.where(self._td.occupied[:hi], p, math.inf)  # empty slots are never victims
+        order = self._stamp[:hi]
+        # Lexicographic (p ascending, stamp ascending) over n items without a full sort: take
+        # everything strictly below the k-th smallest p, then the oldest among the ties.
+        kth = p.kthvalue(k).values
+        below = (p < kth).nonzero().squeeze(1)
+        tied = (p == kth).nonzero().squeeze(1)
+        oldest = tied[order[tied].argsort()[: k - below.numel()]]
+        victims = torch.cat([below, oldest])
+        # Lowest priority first, FIFO among equals.
+        key_order = torch.argsort(order[victims])
+        victims = victims[key_order]
+        return victims[torch.argsort(p[victims], stable=True)]
+
+    def nbytes_per_slot(self) -> float:
+        """Bytes of sampler state per storage slot (excluding transient per-call buffers)."""
+        total = self._td.nbytes() + self._reward.nbytes()
+        for t in (self._count, self._base, self._stamp):
+            total += t.numel() * t.element_size()
+        return total / self._max_capacity
+
+    # -- internals -------------------------------------------------------------------------------
+    def _combined(self, hi: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``rank_C`` (eq. 23; -inf where not sampleable), ``P_C·[m ≤ ψ]`` and its float64 CDF."""
+        rank_c = torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho)
+        if self.eta == 0.0:
+            p = torch.isfinite(rank_c).to(torch.float32)
+        elif self.eta == 1.0:
+            p = rank_c.reciprocal()  # -0.0 for -inf: zero mass
+        else:
+            p = rank_c.pow(-self.eta)
+        return rank_c, p, p.cumsum(0, dtype=torch.float64)
+
+    def _live_mask(self) -> torch.Tensor:
+        hi = self._td.hi
+        return self._td.occupied[:hi] & (self._count[:hi] <= self.psi)
+
+    def _rebuild_base(self) -> None:
+        hi = self._td.hi
+        base = self._reward.rank[:hi].to(torch.float32).mul_(self.rho)
+        self._base[:hi] = torch.where(self._live_mask(), base, -math.inf)
+
+    def _mark_written(self, index: int | torch.Tensor) -> None:
+        if isinstance(index, tuple):
+            raise ValueError("RewardTDPrioritizedSampler supports 1-D storages only")
+        index = torch.as_tensor(index, dtype=torch.long, device=self.device).reshape(-1)
+        if index.numel():
+            self._pending.append(index)
+
+    def _flush(self, storage: Storage | None) -> None:
+        """Fold newly written slots in: read their rewards, give them the default TD priority."""
+        if not self._pending:
+            return
+        if storage is None:
+            raise RuntimeError("newly written items are pending: pass the storage to read their rewards")
+        written = torch.cat(self._pending)
+        self._pending = []
+        if bool((written >= self._max_capacity).any()) or bool((written < 0).any()):
+            raise IndexError(
+                f"written slot out of range [0, {self._max_capacity}): max_capacity must match the storage"
+            )
+        stamps = torch.arange(written.numel(), device=self.device) + self._next_stamp
+        self._next_stamp += written.numel()
+        slots, last = _unique_last(written)
+        self._stamp[slots] = stamps[last]
+        reward = self._read_rewards(storage, slots)
+        top = self._td.max_value()
+        td_new = torch.full_like(reward, (1.0 + self.eps) if top is None else top)
+        self._td.replace(slots, td_new)
+        self._reward.replace(slots, reward + self.eps)
+        self._count[slots] = 0
+        self._rebuild_base()
+
+    def _read_rewards(self, storage: Storage, slots: torch.Tensor) -> torch.Tensor:
+        data = storage[slots.to(_storage_device(storage))]
+        if not is_tensor_collection(data):
+            raise TypeError(
+                f"RewardTDPrioritizedSampler reads rewards from stored TensorDicts; the storage holds "
+                f"{type(data).__name__}"
+            )
+        per_key = []
+        for key in self.reward_keys:
+            reward = data.get(key, None)
+            if reward is None:
+                raise KeyError(f"reward_key {key!r} not found in the stored data (keys: {list(data.keys(True, True))})")
+            per_key.append(reward.reshape(slots.numel(), -1).to(self.device, torch.float32).mean(1))
+        reward = torch.stack(per_key).mean(0)
+        if not bool(torch.isfinite(reward).all()):
+            raise ValueError(f"stored rewards under {self.reward_keys} contain NaN or inf")
+        return reward
+
+    def _empty(self) -> None:
+        self._td.clear()
+        self._reward.clear()
+        self._count.zero_()
+        self._base.fill_(-math.inf)
+        self._stamp.zero_()
+        self._next_stamp = 0
+        self._pending = []
+
+    # -- checkpoints -----------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly (ranks are recomputed from the values)."""
+        pending = torch.cat(self._pending) if self._pending else torch.zeros(0, dtype=torch.long)
+        return {
+            "max_capacity": self._max_capacity,
+            "rho": self.rho,
+            "eta": self.eta,
+            "eps": self.eps,
+            "psi": self.psi,
+            "beta": self.beta,
+            "when_all_forgotten": self.when_all_forgotten,
+            "td_priority": self._td.values.cpu().clone(),
+            "reward_priority": self._reward.values.cpu().clone(),
+            "occupied": self._td.occupied.cpu().clone(),
+            "count": self._count.cpu().clone(),
+            "stamp": self._stamp.cpu().clone(),
+            "next_stamp": self._next_stamp,
+            "pending": pending.cpu().clone(),
+        }
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        if state_dict["max_capacity"] != self._max_capacity:
+            raise ValueError(
+                f"checkpoint max_capacity={state_dict['max_capacity']} != sampler max_capacity={self._max_capacity}"
+            )
+        self.rho, self.eta, self.eps = state_dict["rho"], state_dict["eta"], state_dict["eps"]
+        self.psi, self.beta = state_dict["psi"], state_dict["beta"]
+        self.when_all_forgotten = state_dict["when_all_forgotten"]
+        occupied = state_dict["occupied"].to(self.device)
+        self._td.reset_from_values(state_dict["td_priority"], occupied)
+        self._reward.reset_from_values(state_dict["reward_priority"], occupied)
+        self._count.copy_(state_dict["count"].to(self.device))
+        self._stamp.copy_(state_dict["stamp"].to(self.device))
+        self._next_stamp = int(state_dict["next_stamp"])
+        pending = state_dict["pending"].to(self.device)
+        self._pending = [pending] if pending.numel() else []
+        self._rebuild_base()
+
+    def dumps(self, path: str | Path) -> None:
+        path = Path(path).absolute()
+        path.mkdir(parents=True, exist_ok=True)
+        torch.save(self.state_dict(), path / _STATE_FILE)
+
+    def loads(self, path: str | Path) -> None:
+        path = Path(path).absolute()
+        self.load_state_dict(torch.load(path / _STATE_FILE, weights_only=True))
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(max_capacity={self._max_capacity}, rho={self.rho}, eta={self.eta}, "
+            f"eps={self.eps}, psi={self.psi}, beta={self.beta}, reward_key={self.reward_keys})"
+        )
+
+
+def _unique_last(index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Unique slots and, for each, the position of its last occurrence in ``index``."""
+    slots, inverse = torch.unique(index, return_inverse=True)
+    position = torch.arange(index.numel(), device=index.device)
+    last = torch.full((slots.numel(),), -1, dtype=torch.long, device=index.device)
+    last.scatter_reduce_(0, inverse, position, reduce="amax", include_self=True)
+    return slots, last
+
+
+def _storage_device(storage: Storage) -> torch.device:
+    device = getattr(storage, "device", None)
+    if isinstance(device, torch.device) or (isinstance(device, str) and device != "auto"):
+        return torch.device(device)
+    return torch.device("cpu")
