@@ -1,0 +1,75 @@
+"""Sensing: distances, the shared red picture of the fire units, and blue's early warning.
+
+Red locates a fire unit only while its guidance radar emits and some live red UAV has it within
+that UAV's detection range (10 km detect, 35 km attack, §3.1.1); what one UAV locates every red
+UAV knows at once (§3.1.3), and a located unit stays known (fire units do not move within a
+battle). Blue cues a fire unit once a live red UAV comes within ``alert_range`` of it — the
+trigger of the scripted radar-on timing in :mod:`uavswarm.scenario.blue`.
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["pairwise_distance", "update_red_knowledge", "blue_alert"]
+
+
+def pairwise_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Euclidean distances between point sets ``a (B, n, 2)`` and ``b (B, m, 2)`` → ``(B, n, m)``.
+
+    Examples:
+        >>> pairwise_distance(torch.zeros(1, 1, 2), torch.tensor([[[3.0, 4.0]]])).item()
+        5.0
+    """
+    return (a.unsqueeze(-2) - b.unsqueeze(-3)).pow(2).sum(-1).sqrt()
+
+
+def update_red_knowledge(
+    known: torch.Tensor,
+    emitting: torch.Tensor,
+    uav_fu_dist: torch.Tensor,
+    uav_alive: torch.Tensor,
+    uav_range: torch.Tensor,
+) -> torch.Tensor:
+    """The shared red picture after one step of sensing.
+
+    Args:
+        known: ``(B, F)`` bool, fire units red had located.
+        emitting: ``(B, F)`` bool, radars on and not destroyed.
+        uav_fu_dist: ``(B, U, F)`` km, UAV-to-fire-unit distances.
+        uav_alive: ``(B, U)`` bool.
+        uav_range: ``(U,)`` km, each UAV's detection range.
+
+    Returns:
+        ``(B, F)`` bool: ``known | (emitting & any live UAV within its range)``.
+
+    Examples:
+        >>> update_red_knowledge(torch.zeros(1, 1, dtype=torch.bool), torch.ones(1, 1, dtype=torch.bool),
+        ...     torch.tensor([[[9.0], [50.0]]]), torch.ones(1, 2, dtype=torch.bool), torch.tensor([10.0, 35.0])).item()
+        True
+    """
+    seen = (uav_fu_dist <= uav_range[:, None]) & uav_alive.unsqueeze(-1)  # (B, U, F)
+    return known | (emitting & seen.any(1))
+
+
+def blue_alert(
+    alerted: torch.Tensor, uav_fu_dist: torch.Tensor, uav_alive: torch.Tensor, alert_range: float
+) -> torch.Tensor:
+    """Blue's early warning: a fire unit is cued, for good, once a live red UAV is near.
+
+    Args:
+        alerted: ``(B, F)`` bool, already cued.
+        uav_fu_dist: ``(B, U, F)`` km.
+        uav_alive: ``(B, U)`` bool.
+        alert_range: km.
+
+    Returns:
+        ``(B, F)`` bool.
+
+    Examples:
+        >>> blue_alert(torch.zeros(1, 1, dtype=torch.bool), torch.tensor([[[39.0]]]),
+        ...     torch.ones(1, 1, dtype=torch.bool), 40.0).item()
+        True
+    """
+    near = (uav_fu_dist <= alert_range) & uav_alive.unsqueeze(-1)
+    return alerted | near.any(1)
