@@ -43,3 +43,113 @@ def make_batch(batch: int = 32, seed: int = 0, groups=GROUPS, state_dim: int = S
 def action_specs(groups=GROUPS):
     return {k: Bounded(-1, 1, (s.n_agents, s.action_dim)) for k, s in groups.items()}
 
+
+def make_contract_env(num_envs: int = 4, episode_len: int = 5, seed: int = 0, device="cpu"):
+    """A tiny TorchRL env with SwarmEnv's contract keys (docs/interfaces.md), for loop tests.
+
+    Dynamics: observations are random; the per-UAV reward is ``-|a_0 - o_0|`` (learnable);
+    a battle lasts ``episode_len`` steps and is "won" when the mean reward beat -0.5.
+    """
+    from torchrl.data import Composite, Unbounded
+    from torchrl.data import Binary
+    from torchrl.envs import EnvBase
+
+    groups = GROUPS
+    state_dim = STATE_DIM
+
+    class _Env(EnvBase):
+        def __init__(self):
+            super().__init__(batch_size=torch.Size([num_envs]), device=device)
+            self.group_map = {g: [f"{g}_{i}" for i in range(s.n_agents)] for g, s in groups.items()}
+            B = num_envs
+            obs = {}
+            for g, s in groups.items():
+                obs[g] = Composite(
+                    observation=Unbounded((B, s.n_agents, s.obs_dim)),
+                    alive=Binary(n=1, shape=(B, s.n_agents, 1), dtype=torch.bool),
+                    shape=(B, s.n_agents),
+                )
+            episode = Composite(
+                {k: Unbounded((B, 1)) for k in (
+                    "win", "command_post_destroyed", "airport_destroyed", "radars_destroyed",
+                    "detect_alive", "attack_alive", "return")},
+                shape=(B,),
+            )
+            self.observation_spec = Composite(**obs, state=Unbounded((B, state_dim)), episode=episode, shape=(B,))
+            self.action_spec = Composite(
+                {g: Composite(action=Bounded(-1, 1, (B, s.n_agents, s.action_dim)), shape=(B, s.n_agents))
+                 for g, s in groups.items()}, shape=(B,))
+            self.reward_spec = Composite(
+                {g: Composite(reward=Unbounded((B, s.n_agents, 1)), shape=(B, s.n_agents)) for g, s in groups.items()},
+                shape=(B,))
+            done = {}
+            for g, s in groups.items():
+                done[g] = Composite(
+                    done=Binary(n=1, shape=(B, s.n_agents, 1), dtype=torch.bool),
+                    terminated=Binary(n=1, shape=(B, s.n_agents, 1), dtype=torch.bool),
+                    shape=(B, s.n_agents))
+            self.done_spec = Composite(
+                **done,
+                done=Binary(n=1, shape=(B, 1), dtype=torch.bool),
+                terminated=Binary(n=1, shape=(B, 1), dtype=torch.bool),
+                truncated=Binary(n=1, shape=(B, 1), dtype=torch.bool),
+                shape=(B,))
+            self.t = torch.zeros(B, dtype=torch.long)
+            self.ret = torch.zeros(B)
+            self.rng = torch.Generator().manual_seed(seed)
+            self.obs = self._draw()
+
+        def _draw(self):
+            return {g: torch.rand(num_envs, s.n_agents, s.obs_dim, generator=self.rng) * 2 - 1 for g, s in groups.items()}
+
+        def _obs_td(self):
+            B = num_envs
+            td = {g: TensorDict({"observation": self.obs[g], "alive": torch.ones(B, s.n_agents, 1, dtype=torch.bool)}, [B, s.n_agents])
+                  for g, s in groups.items()}
+            state = torch.cat([self.obs[g][..., 0] for g in groups], -1)
+            state = torch.nn.functional.pad(state, (0, state_dim - state.shape[-1]))
+            win = (self.ret / (episode_len * 7) > -0.5).float() * (self.t >= episode_len).float()
+            ep = TensorDict({
+                "win": win[:, None], "command_post_destroyed": win[:, None], "airport_destroyed": torch.zeros(B, 1),
+                "radars_destroyed": torch.zeros(B, 1), "detect_alive": torch.full((B, 1), 4.0),
+                "attack_alive": torch.full((B, 1), 3.0), "return": self.ret[:, None].clone()}, [B])
+            return TensorDict({**td, "state": state, "episode": ep}, [B])
+
+        def _reset(self, td):
+            mask = td.get("_reset").squeeze(-1) if td is not None and "_reset" in td.keys() else torch.ones(num_envs, dtype=torch.bool)
+            new = self._draw()
+            for g in groups:
+                self.obs[g] = torch.where(mask[:, None, None], new[g], self.obs[g])
+            self.t = torch.where(mask, 0, self.t)
+            self.ret = torch.where(mask, 0.0, self.ret)
+            out = self._obs_td()
+            B = num_envs
+            for g, s in groups.items():
+                out[g]["done"] = torch.zeros(B, s.n_agents, 1, dtype=torch.bool)
+                out[g]["terminated"] = torch.zeros(B, s.n_agents, 1, dtype=torch.bool)
+            out["done"] = torch.zeros(B, 1, dtype=torch.bool)
+            out["terminated"] = torch.zeros(B, 1, dtype=torch.bool)
+            out["truncated"] = torch.zeros(B, 1, dtype=torch.bool)
+            return out
+
+        def _step(self, td):
+            B = num_envs
+            rewards = {g: -(td[g, "action"][..., :1] - self.obs[g][..., :1]).abs() for g in groups}
+            self.ret = self.ret + sum(r.sum((1, 2)) for r in rewards.values())
+            self.t = self.t + 1
+            self.obs = self._draw()
+            out = self._obs_td()
+            done = (self.t >= episode_len)[:, None]
+            for g, s in groups.items():
+                out[g]["reward"] = rewards[g]
+                out[g]["done"] = done[:, None].expand(B, s.n_agents, 1).clone()
+                out[g]["terminated"] = done[:, None].expand(B, s.n_agents, 1).clone()
+            out["done"] = done
+            out["terminated"] = done.clone()
+            out["truncated"] = torch.zeros(B, 1, dtype=torch.bool)
+            return out
+
+        def _set_seed(self, seed):
+            self.rng.manual_seed(seed)
+
+    return _Env()
