@@ -202,6 +202,42 @@ class ScenarioConfig(Config):
                 raise ConfigError(f"{key}={(lo, hi)!r} must satisfy 0 <= low <= high")
         check_range("start_heading", self.start_heading, -math.pi, math.pi)
 
+    def sample_task(self, generator=None, name: str | None = None) -> "ScenarioConfig":
+        """One task of the task distribution: a copy with a freshly drawn, *fixed* blue layout.
+
+        Meta-training samples tasks with this: every battle of an environment built from the
+        returned config uses the same command post, airport and fire units (``randomize_layout``
+        is off), while ``scenario_config("random")`` itself re-draws the layout per battle at
+        every reset. The draw uses the ``random_*`` bounds (see
+        :func:`uavswarm.scenario.sample_layout`).
+
+        Args:
+            generator: a CPU ``torch.Generator`` for reproducible tasks (``None``: torch's global RNG).
+            name: label of the task (default ``"<name>-task"``).
+
+        Returns:
+            a validated :class:`ScenarioConfig`.
+
+        Examples:
+            >>> import torch
+            >>> task = scenario_config("random").sample_task(torch.Generator().manual_seed(3))
+            >>> task.randomize_layout, len(task.fire_units)
+            (False, 3)
+            >>> task == scenario_config("random").sample_task(torch.Generator().manual_seed(3))
+            True
+        """
+        from uavswarm.scenario.state import sample_layout  # torch-side; avoids an import cycle
+
+        cp, ap, fu = sample_layout(self, 1, generator)
+        as_point = lambda t: (float(t[0]), float(t[1]))  # noqa: E731
+        return self.replace(
+            name=name or f"{self.name}-task",
+            randomize_layout=False,
+            command_post=as_point(cp[0].tolist()),
+            airport=as_point(ap[0].tolist()),
+            fire_units=tuple(as_point(p) for p in fu[0].tolist()),
+        )
+
 
 # Named layouts (§5.1): they differ in command post, airport and SAM positions; the red start
 # is shared. Each screens the command post with the fire units 22-26 km in front of it (towards

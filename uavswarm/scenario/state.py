@@ -46,7 +46,7 @@ from tensordict import tensorclass
 
 from uavswarm.scenario.config import N_ATTACK, N_DETECT, N_FIRE_UNITS, N_UAV, ScenarioConfig
 
-__all__ = ["BattleState", "BattleConstants", "initial_state", "draw_layout"]
+__all__ = ["BattleState", "BattleConstants", "initial_state", "draw_layout", "sample_layout"]
 
 
 @tensorclass
@@ -146,16 +146,53 @@ def _uniform(lo_hi: tuple[float, float], u: torch.Tensor) -> torch.Tensor:
     return lo_hi[0] + (lo_hi[1] - lo_hi[0]) * u
 
 
+def sample_layout(
+    cfg: ScenarioConfig,
+    batch: int,
+    generator: torch.Generator | None = None,
+    device: torch.device | str = "cpu",
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``batch`` draws of blue's layout from the task distribution of ``cfg``.
+
+    Command post uniform in the box ``random_command_post_x × random_command_post_y``; the
+    airport at a uniform distance in ``random_airport_dist`` from it, at a uniform bearing; each
+    fire unit at a uniform distance in ``random_fire_unit_dist`` at a bearing uniform in the
+    half-plane facing red (west, ``π ± π/2``) so the SAMs screen the command post; everything
+    clamped into the map. Uses ``4 + 2F`` uniforms per battle from ``generator``.
+
+    Args:
+        cfg: the scenario config (its ``random_*`` bounds are used whatever ``randomize_layout``).
+        batch: number of layouts.
+        generator: the random generator (on ``device``).
+        device: where the tensors are made.
+
+    Returns:
+        ``command_post (batch, 2)``, ``airport (batch, 2)``, ``fire_units (batch, F, 2)``.
+
+    Examples:
+        >>> cp, ap, fu = sample_layout(ScenarioConfig(), 5, torch.Generator().manual_seed(0))
+        >>> fu.shape
+        torch.Size([5, 3, 2])
+    """
+    u = torch.rand((batch, 4 + 2 * N_FIRE_UNITS), generator=generator, device=device)
+    cp = torch.stack([_uniform(cfg.random_command_post_x, u[:, 0]), _uniform(cfg.random_command_post_y, u[:, 1])], -1)
+    ap_dist = _uniform(cfg.random_airport_dist, u[:, 2])
+    ap_bearing = 2 * math.pi * u[:, 3]
+    ap = cp + ap_dist[:, None] * torch.stack([ap_bearing.cos(), ap_bearing.sin()], -1)
+    fu_dist = _uniform(cfg.random_fire_unit_dist, u[:, 4 : 4 + N_FIRE_UNITS])  # (B, F)
+    fu_bearing = math.pi + (u[:, 4 + N_FIRE_UNITS :] - 0.5) * math.pi  # (B, F)
+    fu = cp[:, None] + fu_dist[..., None] * torch.stack([fu_bearing.cos(), fu_bearing.sin()], -1)
+    size = cfg.map_size
+    return cp.clamp(0, size), ap.clamp(0, size), fu.clamp(0, size)
+
+
 def draw_layout(
     const: BattleConstants, batch: int, generator: torch.Generator | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Blue's layout for ``batch`` battles: the fixed one, or a draw of the task distribution.
 
-    The random layout (``randomize_layout=True``): command post uniform in the box
-    ``random_command_post_x × random_command_post_y``; the airport at a uniform distance in
-    ``random_airport_dist`` from it, at a uniform bearing; each fire unit at a uniform distance
-    in ``random_fire_unit_dist`` at a bearing uniform in the half-plane facing red (west,
-    ``π ± π/2``) so the SAMs screen the command post; everything clamped into the map.
+    With ``randomize_layout=True`` every battle gets its own :func:`sample_layout` draw;
+    otherwise the config's fixed positions are repeated.
 
     Args:
         const: the battle constants.
@@ -171,23 +208,13 @@ def draw_layout(
         >>> fu.shape
         torch.Size([5, 3, 2])
     """
-    cfg = const.cfg
-    if not cfg.randomize_layout:
+    if not const.cfg.randomize_layout:
         return (
             const.command_post.expand(batch, 2).clone(),
             const.airport.expand(batch, 2).clone(),
             const.fire_units.expand(batch, N_FIRE_UNITS, 2).clone(),
         )
-    u = torch.rand((batch, 4 + 2 * N_FIRE_UNITS), generator=generator, device=const.device)
-    cp = torch.stack([_uniform(cfg.random_command_post_x, u[:, 0]), _uniform(cfg.random_command_post_y, u[:, 1])], -1)
-    ap_dist = _uniform(cfg.random_airport_dist, u[:, 2])
-    ap_bearing = 2 * math.pi * u[:, 3]
-    ap = cp + ap_dist[:, None] * torch.stack([ap_bearing.cos(), ap_bearing.sin()], -1)
-    fu_dist = _uniform(cfg.random_fire_unit_dist, u[:, 4 : 4 + N_FIRE_UNITS])  # (B, F)
-    fu_bearing = math.pi + (u[:, 4 + N_FIRE_UNITS :] - 0.5) * math.pi  # (B, F)
-    fu = cp[:, None] + fu_dist[..., None] * torch.stack([fu_bearing.cos(), fu_bearing.sin()], -1)
-    size = cfg.map_size
-    return cp.clamp(0, size), ap.clamp(0, size), fu.clamp(0, size)
+    return sample_layout(const.cfg, batch, generator, const.device)
 
 
 def initial_state(

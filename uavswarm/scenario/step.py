@@ -86,7 +86,8 @@ def battle_step(
         the new state and a dict of per-step outcomes: ``reward (B, U)``, ``team_reward (B,)``,
         ``shaping (B, U)``, ``terminated``, ``truncated``, ``win`` ``(B,)`` bool, and the events
         ``command_post_destroyed_now``, ``airport_destroyed_now`` (bool), ``radars_destroyed_now``,
-        ``detect_lost_now``, ``attack_lost_now`` (int64), all ``(B,)``.
+        ``detect_lost_now``, ``attack_lost_now`` (int64), all ``(B,)``, and ``alive_before (B, U)``
+        bool, who was alive at the start of the step (who gets a reward).
 
     Examples:
         >>> from uavswarm.scenario import ScenarioConfig, initial_state
@@ -202,6 +203,6 @@ def battle_step(
         "reward": reward, "team_reward": team, "shaping": shaping, "terminated": terminated,
         "truncated": truncated, "win": win, "command_post_destroyed_now": cp_now,
         "airport_destroyed_now": ap_now, "radars_destroyed_now": radars_now,
-        "detect_lost_now": detect_lost, "attack_lost_now": attack_lost,
+        "detect_lost_now": detect_lost, "attack_lost_now": attack_lost, "alive_before": alive0,
     }
     return new_state, outcome

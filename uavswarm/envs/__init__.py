@@ -1,0 +1,9 @@
+"""TorchRL (and PettingZoo) faces of the battle of :mod:`uavswarm.scenario`, and rendering.
+
+:class:`SwarmEnv` is the batched TorchRL multi-agent environment every trainer uses
+(contract in ``docs/interfaces.md``, rules and numbers in ``docs/environment.md``).
+"""
+
+from uavswarm.envs.swarm_env import ATTACK_ACTION_DIM, DETECT_ACTION_DIM, EPISODE_KEYS, GROUPS, SwarmEnv
+
+__all__ = ["SwarmEnv", "GROUPS", "EPISODE_KEYS", "DETECT_ACTION_DIM", "ATTACK_ACTION_DIM"]

@@ -1,0 +1,302 @@
+"""The battle of paper §3 as a batched TorchRL multi-agent environment, :class:`SwarmEnv`.
+
+This is the TorchRL face of :mod:`uavswarm.scenario`: it holds the current
+:class:`~uavswarm.scenario.BattleState` of ``num_envs`` battles, turns the agents' actions into
+one :func:`~uavswarm.scenario.battle_step` and writes observations, rewards and done flags
+under TorchRL's multi-agent keys (one key per agent group, as in TorchRL's VMAS wrapper).
+Collectors, MADDPG losses and the meta-trainer read it through the contract of
+``docs/interfaces.md``; the renderer and the PettingZoo adapter read ``env.battle_state`` and
+``env.const``. All randomness (blue's doctrine, weapon outcomes, random layouts) comes from one
+``torch.Generator`` on the env's device, so ``set_seed`` makes rollouts reproducible.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from uavswarm.config import ConfigError
+from uavswarm.scenario import (
+    N_ATTACK,
+    N_DETECT,
+    N_TARGETS,
+    OBS_DIM,
+    STATE_DIM,
+    BattleConstants,
+    BattleState,
+    ScenarioConfig,
+    battle_step,
+    global_state,
+    initial_state,
+    n_random,
+    observe,
+    scenario_config,
+)
+
+__all__ = ["SwarmEnv", "GROUPS", "EPISODE_KEYS", "DETECT_ACTION_DIM", "ATTACK_ACTION_DIM"]
+
+#: Agent groups and their sizes (§3.1.1).
+GROUPS = {"detect": N_DETECT, "attack": N_ATTACK}
+#: Per-battle outcomes under ``("episode", name)`` (the inputs of the paper's Table 4).
+EPISODE_KEYS = (
+    "win", "command_post_destroyed", "airport_destroyed", "radars_destroyed",
+    "detect_alive", "attack_alive", "return",
+)
+#: Action columns: ``(ϖ/ϖ_max, u/u_max)`` for everyone, plus one target logit per
+#: :data:`~uavswarm.scenario.TARGET_NAMES` entry for the attack UAVs (argmax; "hold" first).
+DETECT_ACTION_DIM = 2
+ATTACK_ACTION_DIM = 2 + N_TARGETS
+
+
+class SwarmEnv(EnvBase):
+    """``num_envs`` parallel battles of the red UAV swarm against blue's SAM defence.
+
+    Groups ``"detect"`` (4 UAVs) and ``"attack"`` (3 UAVs). Per group, under the group key:
+    ``observation`` float32 ``(B, n, OBS_DIM)``, ``alive`` bool ``(B, n, 1)``, ``action``
+    float32 in ``[-1, 1]`` (``(B, 4, 2)`` / ``(B, 3, 8)``), ``reward`` float32 ``(B, n, 1)``,
+    ``done`` / ``terminated`` bool ``(B, n, 1)`` (the battle's flags, repeated per UAV: a
+    destroyed UAV is masked through ``alive``, not ``done``). At the root: ``done``,
+    ``terminated``, ``truncated`` ``(B, 1)``, the global ``state`` float32 ``(B, STATE_DIM)``
+    and ``("episode", k)`` float32 ``(B, 1)`` for ``k`` in :data:`EPISODE_KEYS`.
+    Layouts, numbers and rules: ``docs/environment.md``.
+
+    Args:
+        scenario: a name (``train-1``, ``train-2``, ``test-1``, ``test-2``, ``random``) or a
+            :class:`~uavswarm.scenario.ScenarioConfig` (e.g. a task drawn with
+            :meth:`ScenarioConfig.sample_task`).
+        num_envs: number of parallel battles (the batch size).
+        device: where every tensor lives.
+        seed: seed of the env's own generator (``None``: a non-deterministic seed).
+        **overrides: :class:`~uavswarm.scenario.ScenarioConfig` fields to change; unknown
+            keys, wrong types and out-of-range values raise
+            :class:`~uavswarm.config.ConfigError`.
+
+    Examples:
+        >>> env = SwarmEnv("train-1", num_envs=8, seed=0, max_steps=120)
+        >>> td = env.rollout(5)
+        >>> td["next", "attack", "reward"].shape
+        torch.Size([8, 5, 3, 1])
+        >>> env.group_map["detect"]
+        ['detect_0', 'detect_1', 'detect_2', 'detect_3']
+        >>> SwarmEnv("train-1", hit_rate=0.9)
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: unknown key 'hit_rate' in ScenarioConfig (known: ...)
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        scenario: str | ScenarioConfig = "train-1",
+        num_envs: int = 1,
+        device: torch.device | str = "cpu",
+        seed: int | None = None,
+        **overrides,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ConfigError(f"num_envs={num_envs!r} must be a positive int")
+        if not isinstance(scenario, (str, ScenarioConfig)):
+            raise ConfigError(f"scenario={scenario!r} must be a scenario name or a ScenarioConfig")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+            raise ConfigError(f"seed={seed!r} must be an int or None")
+        cfg = scenario_config(scenario, **overrides)
+        super().__init__(batch_size=torch.Size([num_envs]), device=device)
+        self.num_envs = num_envs
+        self.group_map = {g: [f"{g}_{i}" for i in range(n)] for g, n in GROUPS.items()}
+        self._generator = torch.Generator(device=self.device)
+        self._set_scenario(cfg)
+        self._make_specs()
+        self._set_seed(seed)
+        self._episode_return = torch.zeros(num_envs, device=self.device)
+        self.battle_state = initial_state(self.const, num_envs, self._generator)
+
+    # ------------------------------------------------------------------ scenario
+    @property
+    def scenario(self) -> ScenarioConfig:
+        """The :class:`~uavswarm.scenario.ScenarioConfig` the battles are fought under."""
+        return self._cfg
+
+    def set_scenario(self, scenario: str | ScenarioConfig, **overrides) -> None:
+        """Switch to another scenario or task (same specs); it applies from the next reset.
+
+        Rule numbers change at once; battles in progress keep their blue layout until they
+        are reset, so call :meth:`reset` (a collector's ``reset()``) after switching.
+
+        Args:
+            scenario: a name or a :class:`~uavswarm.scenario.ScenarioConfig`.
+            **overrides: fields to change, validated as in the constructor.
+
+        Examples:
+            >>> env = SwarmEnv("random", num_envs=4, seed=0)
+            >>> task = env.scenario.sample_task(torch.Generator().manual_seed(1))
+            >>> env.set_scenario(task); _ = env.reset()
+            >>> bool((env.battle_state.command_post_pos == torch.tensor(task.command_post)).all())
+            True
+        """
+        self._set_scenario(scenario_config(scenario, **overrides))
+
+    def _set_scenario(self, cfg: ScenarioConfig) -> None:
+        self._cfg = cfg
+        self.const = BattleConstants.from_config(cfg, self.device)
+        self._n_random = n_random(self.const)
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        b = self.batch_size
+        dev = self.device
+
+        def bool_spec(*shape):
+            return Categorical(n=2, shape=torch.Size([*b, *shape]), dtype=torch.bool, device=dev)
+
+        obs, act, rew, done = {}, {}, {}, {}
+        action_dim = {"detect": DETECT_ACTION_DIM, "attack": ATTACK_ACTION_DIM}
+        for group, n in GROUPS.items():
+            shape = torch.Size([*b, n])
+            obs[group] = Composite(
+                observation=Unbounded(shape=(*shape, OBS_DIM), dtype=torch.float32, device=dev),
+                alive=bool_spec(n, 1), shape=shape, device=dev,
+            )
+            act[group] = Composite(
+                action=Bounded(-1.0, 1.0, shape=(*shape, action_dim[group]), dtype=torch.float32, device=dev),
+                shape=shape, device=dev,
+            )
+            rew[group] = Composite(
+                reward=Unbounded(shape=(*shape, 1), dtype=torch.float32, device=dev), shape=shape, device=dev
+            )
+            done[group] = Composite(done=bool_spec(n, 1), terminated=bool_spec(n, 1), shape=shape, device=dev)
+        obs["state"] = Unbounded(shape=(*b, STATE_DIM), dtype=torch.float32, device=dev)
+        obs["episode"] = Composite(
+            {k: Unbounded(shape=(*b, 1), dtype=torch.float32, device=dev) for k in EPISODE_KEYS},
+            shape=b, device=dev,
+        )
+        done.update(done=bool_spec(1), terminated=bool_spec(1), truncated=bool_spec(1))
+        self.observation_spec = Composite(obs, shape=b, device=dev)
+        self.action_spec = Composite(act, shape=b, device=dev)
+        self.reward_spec = Composite(rew, shape=b, device=dev)
+        self.done_spec = Composite(done, shape=b, device=dev)
+
+    # ------------------------------------------------------------------ seeding
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            self._generator.seed()
+        else:
+            self._generator.manual_seed(int(seed))
+
+    # ------------------------------------------------------------------ reset / step
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = self._reset_mask(tensordict)
+        if mask is None:
+            self.battle_state = initial_state(self.const, self.num_envs, self._generator)
+            self._episode_return.zero_()
+        else:
+            n = int(mask.sum())
+            if n:
+                fresh = initial_state(self.const, n, self._generator)
+                self.battle_state[mask] = fresh
+                self._episode_return[mask] = 0.0
+        false = torch.zeros((self.num_envs,), dtype=torch.bool, device=self.device)
+        return self._output(self.battle_state, false, false)
+
+    def _reset_mask(self, tensordict: TensorDictBase | None) -> torch.Tensor | None:
+        """Battles to reset (``None``: all), from the root ``_reset`` or the groups' ones."""
+        if tensordict is None:
+            return None
+        reset = tensordict.get("_reset", None)
+        if reset is None:
+            group_resets = [tensordict.get((g, "_reset"), None) for g in GROUPS]
+            group_resets = [r.reshape(self.num_envs, -1).any(-1) for r in group_resets if r is not None]
+            if not group_resets:
+                return None
+            reset = torch.stack(group_resets, -1).any(-1)
+        reset = reset.reshape(self.num_envs)
+        return None if bool(reset.all()) else reset
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        detect_action = tensordict.get(("detect", "action"))  # (B, 4, 2)
+        attack_action = tensordict.get(("attack", "action"))  # (B, 3, 8)
+        turn = torch.cat((detect_action[..., 0], attack_action[..., 0]), -1)  # (B, U)
+        accel = torch.cat((detect_action[..., 1], attack_action[..., 1]), -1)  # (B, U)
+        target_choice = attack_action[..., 2:].argmax(-1)  # (B, A)
+        uniforms = torch.rand((self.num_envs, self._n_random), generator=self._generator, device=self.device)
+        state, outcome = battle_step(self.battle_state, self.const, turn, accel, target_choice, uniforms)
+        self.battle_state = state
+        alive0 = outcome["alive_before"]
+        n_alive = alive0.sum(-1).clamp_min(1)
+        mean_shaping = outcome["shaping"].sum(-1) / n_alive
+        self._episode_return += outcome["team_reward"] + mean_shaping
+        return self._output(state, outcome["terminated"], outcome["truncated"], outcome["reward"])
+
+    def _output(
+        self,
+        state: BattleState,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor,
+        reward: torch.Tensor | None = None,
+    ) -> TensorDictBase:
+        b = self.num_envs
+        obs = observe(state, self.const)  # (B, U, OBS_DIM)
+        done = (terminated | truncated).unsqueeze(-1)  # (B, 1)
+        terminated = terminated.unsqueeze(-1)
+        alive = state.uav_alive.unsqueeze(-1)  # (B, U, 1)
+        groups = {}
+        start = 0
+        for group, n in GROUPS.items():
+            sl = slice(start, start + n)
+            start += n
+            entries = {
+                "observation": obs[:, sl],
+                "alive": alive[:, sl],
+                "done": done.unsqueeze(1).expand(b, n, 1),
+                "terminated": terminated.unsqueeze(1).expand(b, n, 1),
+            }
+            if reward is not None:
+                entries["reward"] = reward[:, sl].unsqueeze(-1)
+            groups[group] = TensorDict(entries, batch_size=(b, n), device=self.device)
+        f32 = torch.float32
+        episode = TensorDict(
+            {
+                "win": state.command_post_destroyed.to(f32).unsqueeze(-1),
+                "command_post_destroyed": state.command_post_destroyed.to(f32).unsqueeze(-1),
+                "airport_destroyed": state.airport_destroyed.to(f32).unsqueeze(-1),
+                "radars_destroyed": state.radar_destroyed.sum(-1, keepdim=True).to(f32),
+                "detect_alive": state.uav_alive[:, :N_DETECT].sum(-1, keepdim=True).to(f32),
+                "attack_alive": state.uav_alive[:, N_DETECT:].sum(-1, keepdim=True).to(f32),
+                "return": self._episode_return.unsqueeze(-1).clone(),
+            },
+            batch_size=(b,),
+            device=self.device,
+        )
+        return TensorDict(
+            {
+                **groups,
+                "state": global_state(state, self.const),
+                "episode": episode,
+                "done": done,
+                "terminated": terminated,
+                "truncated": truncated.unsqueeze(-1),
+            },
+            batch_size=(b,),
+            device=self.device,
+        )
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, index: int = 0):
+        """An RGB frame ``(H, W, 3)`` uint8 of battle ``index`` (see :mod:`uavswarm.envs.render`).
+
+        Args:
+            index: which of the ``num_envs`` battles to draw.
+
+        Examples:
+            >>> env = SwarmEnv("train-1", seed=0); _ = env.reset()
+            >>> frame = env.render()  # doctest: +SKIP
+        """
+        if not 0 <= index < self.num_envs:
+            raise IndexError(f"index={index} is out of range for {self.num_envs} battles")
+        try:
+            from uavswarm.envs.render import render_battle
+        except ImportError as err:
+            raise ImportError(f"rendering needs uavswarm.envs.render.render_battle, which is unavailable: {err}") from err
+        return render_battle(self.battle_state, self.const, index=index)
