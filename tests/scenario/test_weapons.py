@@ -4,7 +4,7 @@ import math
 
 import torch
 
-from conftest import far_red, make_state, step, uniforms
+from scenario_helpers import far_red, make_state, step, uniforms
 from uavswarm.scenario.weapons import advance_sam_missiles, red_fire
 
 KW = dict(shoot_range=30.0, high_kill_range=15.0, hit_prob=0.8, kill_prob_high=0.75, kill_prob_low=0.55)
