@@ -44,18 +44,27 @@ def action_specs(groups=GROUPS):
     return {k: Bounded(-1, 1, (s.n_agents, s.action_dim)) for k, s in groups.items()}
 
 
-def make_contract_env(num_envs: int = 4, episode_len: int = 5, seed: int = 0, device="cpu"):
+EPISODE_FIELDS = ("win", "command_post_destroyed", "airport_destroyed", "radars_destroyed",
+                  "detect_alive", "attack_alive", "return")
+
+
+def make_contract_env(num_envs: int = 4, episode_len=5, seed: int = 0, device="cpu", outcome_table=None):
     """A tiny TorchRL env with SwarmEnv's contract keys (docs/interfaces.md), for loop tests.
 
-    Dynamics: observations are random; the per-UAV reward is ``-|a_0 - o_0|`` (learnable);
-    a battle lasts ``episode_len`` steps and is "won" when the mean reward beat -0.5.
+    Dynamics: observations are random; the per-UAV reward is ``-|a_0 - o_0|`` (learnable: the
+    best action copies observation column 0); a battle lasts ``episode_len`` steps (an int,
+    or one length per env) and is "won" when the mean per-UAV reward beat -0.5.
+
+    With ``outcome_table`` ``(num_envs, K, len(EPISODE_FIELDS))`` the ``("episode", ...)``
+    values at the k-th ``done`` of env e are ``outcome_table[e, k]`` (scripted outcomes,
+    for evaluation tests); before ``done`` they hold deliberately wrong running values.
     """
-    from torchrl.data import Composite, Unbounded
-    from torchrl.data import Binary
+    from torchrl.data import Binary, Composite, Unbounded
     from torchrl.envs import EnvBase
 
     groups = GROUPS
     state_dim = STATE_DIM
+    lengths = torch.as_tensor(episode_len).expand(num_envs).clone()
 
     class _Env(EnvBase):
         def __init__(self):
@@ -69,12 +78,7 @@ def make_contract_env(num_envs: int = 4, episode_len: int = 5, seed: int = 0, de
                     alive=Binary(n=1, shape=(B, s.n_agents, 1), dtype=torch.bool),
                     shape=(B, s.n_agents),
                 )
-            episode = Composite(
-                {k: Unbounded((B, 1)) for k in (
-                    "win", "command_post_destroyed", "airport_destroyed", "radars_destroyed",
-                    "detect_alive", "attack_alive", "return")},
-                shape=(B,),
-            )
+            episode = Composite({k: Unbounded((B, 1)) for k in EPISODE_FIELDS}, shape=(B,))
             self.observation_spec = Composite(**obs, state=Unbounded((B, state_dim)), episode=episode, shape=(B,))
             self.action_spec = Composite(
                 {g: Composite(action=Bounded(-1, 1, (B, s.n_agents, s.action_dim)), shape=(B, s.n_agents))
@@ -96,23 +100,30 @@ def make_contract_env(num_envs: int = 4, episode_len: int = 5, seed: int = 0, de
                 shape=(B,))
             self.t = torch.zeros(B, dtype=torch.long)
             self.ret = torch.zeros(B)
+            self.battles = torch.zeros(B, dtype=torch.long)  # completed battles per env
             self.rng = torch.Generator().manual_seed(seed)
             self.obs = self._draw()
 
         def _draw(self):
             return {g: torch.rand(num_envs, s.n_agents, s.obs_dim, generator=self.rng) * 2 - 1 for g, s in groups.items()}
 
-        def _obs_td(self):
+        def _obs_td(self, done=None):
             B = num_envs
             td = {g: TensorDict({"observation": self.obs[g], "alive": torch.ones(B, s.n_agents, 1, dtype=torch.bool)}, [B, s.n_agents])
                   for g, s in groups.items()}
             state = torch.cat([self.obs[g][..., 0] for g in groups], -1)
             state = torch.nn.functional.pad(state, (0, state_dim - state.shape[-1]))
-            win = (self.ret / (episode_len * 7) > -0.5).float() * (self.t >= episode_len).float()
-            ep = TensorDict({
-                "win": win[:, None], "command_post_destroyed": win[:, None], "airport_destroyed": torch.zeros(B, 1),
-                "radars_destroyed": torch.zeros(B, 1), "detect_alive": torch.full((B, 1), 4.0),
-                "attack_alive": torch.full((B, 1), 3.0), "return": self.ret[:, None].clone()}, [B])
+            ended = (self.t >= lengths).float()
+            win = (self.ret / (lengths * 7) > -0.5).float() * ended
+            values = torch.stack([win, win, torch.zeros(B), torch.zeros(B), torch.full((B,), 4.0),
+                                  torch.full((B,), 3.0), self.ret.clone()], -1)  # (B, F)
+            if outcome_table is not None:
+                k = self.battles.clamp(max=outcome_table.shape[1] - 1)
+                scripted = outcome_table[torch.arange(B), k].to(values.dtype)  # (B, F)
+                running = torch.full_like(values, -99.0)
+                mask = done if done is not None else torch.zeros(B, dtype=torch.bool)
+                values = torch.where(mask[:, None], scripted, running)
+            ep = TensorDict({k: values[:, i: i + 1] for i, k in enumerate(EPISODE_FIELDS)}, [B])
             return TensorDict({**td, "state": state, "episode": ep}, [B])
 
         def _reset(self, td):
@@ -138,8 +149,10 @@ def make_contract_env(num_envs: int = 4, episode_len: int = 5, seed: int = 0, de
             self.ret = self.ret + sum(r.sum((1, 2)) for r in rewards.values())
             self.t = self.t + 1
             self.obs = self._draw()
-            out = self._obs_td()
-            done = (self.t >= episode_len)[:, None]
+            done1 = self.t >= lengths
+            out = self._obs_td(done1)
+            self.battles = self.battles + done1.long()
+            done = done1[:, None]
             for g, s in groups.items():
                 out[g]["reward"] = rewards[g]
                 out[g]["done"] = done[:, None].expand(B, s.n_agents, 1).clone()
@@ -151,5 +164,6 @@ def make_contract_env(num_envs: int = 4, episode_len: int = 5, seed: int = 0, de
 
         def _set_seed(self, seed):
             self.rng.manual_seed(seed)
+            self.battles.zero_()
 
     return _Env()

@@ -1,0 +1,114 @@
+"""Table 4 evaluation (``uavswarm.maddpg.evaluation``) on scripted outcomes: the metrics are
+computed from each battle's final ``("episode", ...)`` values, counted once per battle."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from maddpg_synthetic import EPISODE_FIELDS, GROUPS, STATE_DIM, action_specs, make_contract_env
+from tensordict import TensorDict
+
+from uavswarm.maddpg.evaluation import (
+    METRICS,
+    RandomPolicy,
+    episode_metrics,
+    evaluate,
+    random_policy,
+    summarize,
+)
+from uavswarm.maddpg.learner import MADDPGLearner
+
+F = {k: i for i, k in enumerate(EPISODE_FIELDS)}
+
+
+def _table(rows):
+    """rows[e][k] = dict of outcome fields for env e's k-th battle."""
+    out = torch.zeros(len(rows), len(rows[0]), len(EPISODE_FIELDS))
+    for e, battles in enumerate(rows):
+        for k, b in enumerate(battles):
+            for name, v in b.items():
+                out[e, k, F[name]] = v
+    return out
+
+
+def _b(win, cp, ap, det, att, ret):
+    return dict(win=win, command_post_destroyed=cp, airport_destroyed=ap, detect_alive=det, attack_alive=att,
+                **{"return": ret})
+
+
+def test_episode_metrics_by_hand():
+    """reward = return; success = 100·win; ruin = command post + airport; survivors as given."""
+    ep = TensorDict({k: torch.tensor([[1.0], [0.0], [1.0]]) for k in ("win", "command_post_destroyed")}, [3])
+    ep["airport_destroyed"] = torch.tensor([[1.0], [1.0], [0.0]])
+    ep["radars_destroyed"] = torch.tensor([[3.0], [1.0], [0.0]])
+    ep["detect_alive"] = torch.tensor([[4.0], [0.0], [2.0]])
+    ep["attack_alive"] = torch.tensor([[3.0], [1.0], [0.0]])
+    ep["return"] = torch.tensor([[25.0], [-2.0], [14.0]])
+    m = episode_metrics(ep)
+    assert m["ruin_number"].tolist() == [2.0, 1.0, 1.0]
+    assert m["success_rate"].tolist() == [100.0, 0.0, 100.0]
+    res = summarize(m)
+    assert res.success_rate.mean == pytest.approx(200 / 3)
+    assert res.success_rate.std == pytest.approx(torch.tensor([100.0, 0, 100]).std(unbiased=False).item())
+    assert res.reward.mean == pytest.approx(37 / 3)
+    assert res.as_dict()["detect_alive"] == pytest.approx((2.0, (8 / 3) ** 0.5))
+    assert list(res.as_dict()) == list(METRICS)
+    with pytest.raises(KeyError, match="lacks"):
+        episode_metrics(ep.exclude("return"))
+
+
+def test_evaluate_reads_final_outcomes_of_each_env_first_battle_per_round():
+    """Battles of unequal length: each env's first battle of a round counts (the short ones
+    are not over-represented), values are read at ``done`` only (running values are -99)."""
+    rows = [
+        [_b(1, 1, 0, 4, 3, 20.0), _b(0, 0, 0, 0, 0, -5.0), _b(1, 1, 1, 1, 1, 30.0), _b(0, 0, 0, 0, 0, -9.0)],
+        [_b(0, 0, 1, 2, 1, 3.0), _b(1, 1, 1, 4, 2, 25.0), _b(0, 0, 0, 0, 0, -9.0), _b(0, 0, 0, 0, 0, -9.0)],
+    ]
+    # Round 1 lasts 5 steps: env 0 finishes battle k=0 at t=2 (counted) and k=1 at t=4 (not
+    # counted; it is auto-reset), env 1 finishes k=0 at t=5. Round 2 restarts both; env 0's
+    # first battle there is k=2.
+    env = make_contract_env(2, episode_len=[2, 5], outcome_table=_table(rows))
+    res = evaluate(RandomPolicy(action_specs()), env=env, num_battles=3, seed=0)
+    assert res.num_battles == 3
+    assert res.per_battle["reward"].tolist() == [20.0, 3.0, 30.0]
+    assert res.ruin_number.mean == pytest.approx((1 + 1 + 2) / 3)
+    assert res.success_rate.mean == pytest.approx(200 / 3)
+    assert res.detect_alive.mean == pytest.approx((4 + 2 + 1) / 3)
+
+
+def test_evaluate_is_deterministic_and_noise_free():
+    """Same seed ⇒ same metrics; the exploration policy gives the deterministic one's result
+    (OU noise is off under ExplorationType.DETERMINISTIC)."""
+    torch.manual_seed(0)
+    learner = MADDPGLearner(GROUPS, STATE_DIM, action_specs())
+    from torchrl.envs import InitTracker, TransformedEnv
+
+    env = TransformedEnv(make_contract_env(4, episode_len=3), InitTracker())
+    a = evaluate(learner.policy, env=env, num_battles=8, seed=1)
+    b = evaluate(learner.policy, env=env, num_battles=8, seed=1)
+    c = evaluate(learner.exploration_policy, env=env, num_battles=8, seed=1)
+    assert a.as_dict() == b.as_dict() == c.as_dict()
+    d = evaluate(learner.policy, env=env, num_battles=8, seed=2)
+    assert d.reward.mean != a.reward.mean
+
+
+def test_random_policy_factory_uses_the_evaluation_env():
+    """``evaluate(random_policy, ...)`` builds the baseline on the env it evaluates."""
+    env = make_contract_env(3, episode_len=2)
+    res = evaluate(random_policy, env=env, num_battles=6, seed=0)
+    assert res.num_battles == 6
+    assert -14.0 <= res.reward.mean <= 0.0  # 2 steps × 7 UAVs × reward in [-2, 0]
+    pol = random_policy(env)
+    td = pol(env.reset())
+    for g, s in GROUPS.items():
+        act = td[g, "action"]
+        assert act.shape == (3, s.n_agents, s.action_dim)
+        assert act.abs().max() <= 1.0 and act.std() > 0.3  # spread over the box
+
+
+def test_bad_arguments():
+    env = make_contract_env(2, episode_len=2)
+    with pytest.raises(ValueError, match="num_battles"):
+        evaluate(random_policy, env=env, num_battles=0)
+    with pytest.raises(TypeError, match="policy"):
+        evaluate(42, env=env, num_battles=1)
