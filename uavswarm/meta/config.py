@@ -11,8 +11,16 @@ from __future__ import annotations
 
 import dataclasses
 from uavswarm.config import Config, ConfigError, check_choice, check_range
+from uavswarm.maddpg.config import ExplorationConfig, LoggerConfig, MADDPGConfig, NetworkConfig, ReplayConfig
 
-__all__ = ["MetaWeightsConfig", "MetaTrainerConfig"]
+__all__ = [
+    "MetaWeightsConfig",
+    "MetaTrainerConfig",
+    "TaskConfig",
+    "MetaTrainConfig",
+    "MetaTestConfig",
+    "MetaRecipeConfig",
+]
 
 
 @dataclasses.dataclass
@@ -114,3 +122,196 @@ class MetaTrainerConfig(Config):
         check_choice("weighting", self.weighting, ("meta", "uniform"))
         if self.max_grad_norm is not None:
             check_range("max_grad_norm", self.max_grad_norm, 0.0, low_open=True)
+
+
+@dataclasses.dataclass
+class TaskConfig(Config):
+    """Where the meta-training tasks come from and how much data each gets (Algorithm 1 l. 3–8).
+
+    A task is one battle layout (command post, airport, fire units), pinned for the task's
+    battles. ``source="random"`` draws K layouts from the task distribution of the ``random``
+    scenario (:func:`uavswarm.scenario.draw_layout`); ``source="scenarios"`` uses the named
+    ``scenarios`` (one per task slot, e.g. ``["train-1", "train-2"]``).
+
+    Args:
+        source: ``"random"`` or ``"scenarios"``.
+        scenarios: the named scenarios when ``source="scenarios"`` (``len == meta.num_tasks``).
+        resample_every: draw a new batch of random layouts every this many meta-iterations
+            (1: every iteration, as Algorithm 1 line 3; 0: keep the first batch for the run).
+        reset_weights_on_resample: restart the meta-weights (and their moments) when the
+            layouts are re-drawn, so ``W_k`` always weighs the tasks it was learned on; with
+            ``False`` the weights belong to the exchangeable slots of the task batch.
+        num_envs: parallel battles per task (the vectorized env's batch).
+        support_frames: frames collected with ξ per task and iteration (Algorithm 1 line 5);
+            a multiple of ``num_envs``.
+        query_frames: frames collected with ξ'_k per task and iteration (line 8).
+        batch_size: transitions per support/query loss evaluation (one minibatch per inner
+            step and per query loss).
+
+    Examples:
+        >>> TaskConfig(num_envs=8, support_frames=100)
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: support_frames=100 must be a multiple of num_envs=8
+    """
+
+    source: str = "random"
+    scenarios: tuple[str, ...] | list[str] = ()
+    resample_every: int = 1
+    reset_weights_on_resample: bool = True
+    num_envs: int = 16
+    support_frames: int = 2400
+    query_frames: int = 2400
+    batch_size: int = 256
+
+    def check(self) -> None:
+        self.scenarios = tuple(self.scenarios)
+        check_choice("source", self.source, ("random", "scenarios"))
+        if self.source == "scenarios" and not self.scenarios:
+            raise ConfigError("source='scenarios' needs a non-empty scenarios list")
+        check_range("resample_every", self.resample_every, 0)
+        check_range("num_envs", self.num_envs, 1)
+        for key in ("support_frames", "query_frames"):
+            value = getattr(self, key)
+            check_range(key, value, 1)
+            if value % self.num_envs:
+                raise ConfigError(f"{key}={value} must be a multiple of num_envs={self.num_envs}")
+        check_range("batch_size", self.batch_size, 1)
+
+
+@dataclasses.dataclass
+class MetaTrainConfig(Config):
+    """The meta-training run: budget, seed, device, checkpoints.
+
+    Args:
+        iterations: meta-iterations of Algorithm 1 (each: sample tasks, collect, adapt, re-collect).
+        meta_steps_per_iteration: meta steps (eq. 19 + weight step, on fresh minibatches of
+            the same tasks' data) per iteration; 1 is Algorithm 1 literally, more reuses the
+            collected data off-policy as MADDPG's ``updates_per_batch`` does.
+        seed: seeds torch, the task sampler and every task's env.
+        device: torch device of envs, networks and buffers.
+        checkpoint_every: save a checkpoint every this many iterations (0: only at the end).
+        keep_checkpoints: complete checkpoints kept on disk.
+        progress_bar: show a tqdm bar.
+    """
+
+    iterations: int = 100
+    meta_steps_per_iteration: int = 8
+    seed: int = 0
+    device: str = "cpu"
+    checkpoint_every: int = 10
+    keep_checkpoints: int = 2
+    progress_bar: bool = True
+
+    def check(self) -> None:
+        check_range("iterations", self.iterations, 0)
+        check_range("meta_steps_per_iteration", self.meta_steps_per_iteration, 1)
+        check_range("checkpoint_every", self.checkpoint_every, 0)
+        check_range("keep_checkpoints", self.keep_checkpoints, 1)
+        if not (self.device == "cpu" or self.device.startswith("cuda") or self.device == "mps"):
+            raise ConfigError(f"device={self.device!r} is not a torch device ('cpu', 'cuda', 'cuda:N')")
+
+
+@dataclasses.dataclass
+class MetaTestConfig(Config):
+    """Meta-test: start from ξ on each test scenario, keep training, evaluate (paper §5.2).
+
+    Args:
+        scenarios: the test scenarios.
+        frames: few-shot adaptation budget per scenario, in env frames, spent by plain
+            MADDPG training from ξ (0: zero-shot, evaluate ξ as it is).
+        num_envs: parallel battles of the adaptation run.
+        frames_per_batch: frames per collection of the adaptation run (multiple of ``num_envs``).
+        warmup_frames: no gradient step before the buffer holds this many transitions.
+        eval_every: evaluate every this many collections during adaptation (0: only before
+            and after) — the points of the reward / success curves.
+        eval_battles: battles per evaluation (Table 4 metrics).
+        eval_seed: seed of the evaluation battles.
+    """
+
+    scenarios: tuple[str, ...] | list[str] = ("test-1", "test-2")
+    frames: int = 20_000
+    num_envs: int = 16
+    frames_per_batch: int = 1024
+    warmup_frames: int = 1024
+    eval_every: int = 5
+    eval_battles: int = 64
+    eval_seed: int = 12345
+
+    def check(self) -> None:
+        self.scenarios = tuple(self.scenarios)
+        if not self.scenarios:
+            raise ConfigError("scenarios=() must name at least one test scenario")
+        check_range("frames", self.frames, 0)
+        check_range("num_envs", self.num_envs, 1)
+        check_range("frames_per_batch", self.frames_per_batch, 1)
+        if self.frames_per_batch % self.num_envs:
+            raise ConfigError(
+                f"frames_per_batch={self.frames_per_batch} must be a multiple of num_envs={self.num_envs}"
+            )
+        check_range("warmup_frames", self.warmup_frames, 0)
+        check_range("eval_every", self.eval_every, 0)
+        check_range("eval_battles", self.eval_battles, 1)
+
+
+@dataclasses.dataclass
+class MetaRecipeConfig(Config):
+    """A whole meta-learning experiment (MW-MADDPG or MAML-MADDPG): one TOML file in ``recipes/``.
+
+    Tables: ``[meta]`` (+ ``[meta.weights]``) the meta-trainer, ``[tasks]`` the task
+    distribution, ``[meta_train]`` the run, ``[meta_test]`` the few-shot test, and the MADDPG
+    tables shared with :class:`uavswarm.maddpg.config.RecipeConfig`: ``[maddpg]``,
+    ``[network]``, ``[exploration]``, ``[replay]``, ``[logger]``. ``meta.weighting = "uniform"``
+    makes it MAML-MADDPG.
+
+    Examples:
+        >>> cfg = MetaRecipeConfig.from_dict({"meta": {"weighting": "uniform"}, "tasks": {"num_envs": 8}})
+        >>> cfg.meta.weighting, cfg.tasks.support_frames, cfg.maddpg.gamma
+        ('uniform', 2400, 0.95)
+        >>> MetaRecipeConfig.from_dict({"meta": {"num_tasks": 3}, "tasks": {"source": "scenarios",
+        ...                                                              "scenarios": ["train-1", "train-2"]}})
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: MetaRecipeConfig: tasks.scenarios has 2 scenarios but meta.num_tasks=3
+    """
+
+    name: str = "mw_maddpg"
+    description: str = ""
+    meta: MetaTrainerConfig = dataclasses.field(default_factory=MetaTrainerConfig)
+    tasks: TaskConfig = dataclasses.field(default_factory=TaskConfig)
+    meta_train: MetaTrainConfig = dataclasses.field(default_factory=MetaTrainConfig)
+    meta_test: MetaTestConfig = dataclasses.field(default_factory=MetaTestConfig)
+    maddpg: MADDPGConfig = dataclasses.field(default_factory=MADDPGConfig)
+    network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
+    replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
+    logger: LoggerConfig = dataclasses.field(default_factory=LoggerConfig)
+
+    def check(self) -> None:
+        from uavswarm.scenario.config import SCENARIO_NAMES
+
+        if self.tasks.source == "scenarios":
+            for name in self.tasks.scenarios:
+                check_choice("tasks.scenarios", name, SCENARIO_NAMES)
+            if len(self.tasks.scenarios) != self.meta.num_tasks:
+                raise ConfigError(
+                    f"tasks.scenarios has {len(self.tasks.scenarios)} scenarios but meta.num_tasks={self.meta.num_tasks}"
+                )
+        for name in self.meta_test.scenarios:
+            check_choice("meta_test.scenarios", name, SCENARIO_NAMES)
+        if isinstance(self.meta.inner_lr, dict):
+            unknown = sorted(set(self.meta.inner_lr) - {"actor", "critic"})
+            missing = sorted({"actor", "critic"} - set(self.meta.inner_lr))
+            if unknown or missing:
+                raise ConfigError(
+                    f"meta.inner_lr needs exactly the keys 'actor' and 'critic', got {sorted(self.meta.inner_lr)}"
+                )
+        if self.replay.capacity < self.tasks.batch_size:
+            raise ConfigError(
+                f"replay.capacity={self.replay.capacity} is smaller than tasks.batch_size={self.tasks.batch_size}"
+            )
+
+    @property
+    def method(self) -> str:
+        """``"mw-maddpg"`` or ``"maml-maddpg"`` (from ``meta.weighting``)."""
+        return "maml-maddpg" if self.meta.weighting == "uniform" else "mw-maddpg"
