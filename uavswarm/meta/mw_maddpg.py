@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import warnings
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
@@ -136,8 +137,11 @@ def load_initialization(learner: MADDPGLearner, source: Mapping | str | Path) ->
             raise KeyError(f"initialization has no {part} for group {missing[0]!r}")
         for g, module in modules.items():
             module.load_state_dict(source[part][g])
-    for updater in learner.loss_module.target_updaters.values():
-        updater.init_()
+    with warnings.catch_warnings():
+        # TorchRL warns that the targets were initialized before: re-initializing them is the point.
+        warnings.filterwarnings("ignore", message="Updated already initialized")
+        for updater in learner.loss_module.target_updaters.values():
+            updater.init_()
 
 
 @dataclasses.dataclass
