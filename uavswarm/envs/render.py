@@ -217,7 +217,7 @@ class BattleRenderer:
         # Missiles: SAMs in flight with their guidance line; red shots and kills.
         self._sam_guidance = LineCollection([], linewidths=0.8 * lw, linestyles=":", colors=c["sam"], zorder=6)
         ax.add_collection(self._sam_guidance)
-        self._sams = ax.plot([], [], "o", ms=4.0 * lw, color=c["sam"], mec="white", mew=0.5 * lw, zorder=13)[0]
+        self._sams = ax.plot([], [], "o", ms=5.0 * lw, color=c["sam"], mec="white", mew=0.5 * lw, zorder=13)[0]
         self._shots = LineCollection([], linewidths=2.0 * lw, zorder=12)
         ax.add_collection(self._shots)
         self._kills = ax.plot([], [], "*", ms=22 * lw, color=c["kill"], mec=c["wreck"], mew=0.8 * lw, zorder=14)[0]
