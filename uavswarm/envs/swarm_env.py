@@ -33,6 +33,7 @@ from uavswarm.scenario import (
     n_random,
     observe,
     scenario_config,
+    scripted_policy,
 )
 
 __all__ = ["SwarmEnv", "GROUPS", "EPISODE_KEYS", "DETECT_ACTION_DIM", "ATTACK_ACTION_DIM"]
@@ -281,6 +282,62 @@ class SwarmEnv(EnvBase):
             batch_size=(b,),
             device=self.device,
         )
+
+    # ------------------------------------------------------------------ actions
+    def encode_actions(
+        self,
+        turn: torch.Tensor,
+        accel: torch.Tensor,
+        target_choice: torch.Tensor,
+        tensordict: TensorDictBase | None = None,
+    ) -> TensorDictBase:
+        """Write physical-level actions as this env's action entries.
+
+        Target numbers become one-hot logits (``+1`` on the chosen column, ``-1`` elsewhere),
+        which the env decodes back with ``argmax``.
+
+        Args:
+            turn: ``(B, 7)`` normalized angular velocity in ``[-1, 1]`` (detect UAVs first).
+            accel: ``(B, 7)`` normalized acceleration in ``[-1, 1]``.
+            target_choice: ``(B, 3)`` int64 target numbers (``TARGET_NAMES`` index, 0 = hold fire).
+            tensordict: where to write (default: a new one of batch ``[num_envs]``).
+
+        Returns:
+            the tensordict with ``("detect", "action")`` and ``("attack", "action")``.
+
+        Examples:
+            >>> env = SwarmEnv(num_envs=2, seed=0)
+            >>> td = env.encode_actions(torch.zeros(2, 7), torch.ones(2, 7), torch.tensor([[4, 0, 0]] * 2))
+            >>> td["attack", "action"][0, 0].tolist()
+            [0.0, 1.0, -1.0, -1.0, -1.0, -1.0, 1.0, -1.0]
+        """
+        if tensordict is None:
+            tensordict = TensorDict(batch_size=self.batch_size, device=self.device)
+        logits = torch.full((*target_choice.shape, N_TARGETS), -1.0, device=self.device)
+        logits.scatter_(-1, target_choice.unsqueeze(-1), 1.0)
+        motion = torch.stack((turn, accel), -1).to(self.device, torch.float32)  # (B, 7, 2)
+        tensordict.set(("detect", "action"), motion[:, :N_DETECT].contiguous())
+        tensordict.set(("attack", "action"), torch.cat((motion[:, N_DETECT:], logits), -1))
+        return tensordict
+
+    def scripted_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
+        """The scripted red doctrine's actions for the current battles (a baseline policy).
+
+        Reads ``env.battle_state`` (only what red may know, see
+        :func:`uavswarm.scenario.scripted_policy`), so it is a policy for this env only:
+        ``env.rollout(n, policy=env.scripted_action)``.
+
+        Args:
+            tensordict: where to write the actions (default: a new one).
+
+        Examples:
+            >>> env = SwarmEnv("train-1", num_envs=4, seed=0)
+            >>> td = env.rollout(200, policy=env.scripted_action)
+            >>> td["next", "done"].any().item()
+            True
+        """
+        turn, accel, choice = scripted_policy(self.battle_state, self.const)
+        return self.encode_actions(turn, accel, choice, tensordict)
 
     # ------------------------------------------------------------------ rendering
     def render(self, index: int = 0):
