@@ -36,6 +36,8 @@ __all__ = [
     "set_rng_state",
     "dump_buffer",
     "load_buffer",
+    "tensordict_to_plain",
+    "tensordict_from_plain",
 ]
 
 _ALLOWED_BUFFER_SUFFIXES = {".json", ".memmap"}
@@ -143,6 +145,46 @@ def _py_state_from_plain(d):
     return (d["version"], tuple(int(x) for x in d["internal"].tolist()), d["gauss"])
 
 
+# ---------------------------------------------------------------------------- tensordicts
+def tensordict_to_plain(td) -> dict:
+    """A (nested) TensorDict as plain containers of tensors, loadable with ``weights_only``.
+
+    Keeps every leaf and the batch size of every sub-tensordict (``TensorDict.state_dict``
+    cannot be loaded into a tensordict that lacks the keys).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({"a": TensorDict({"b": torch.zeros(3, 2)}, [3, 2])}, [3])
+        >>> tensordict_from_plain(tensordict_to_plain(td))["a"].batch_size
+        torch.Size([3, 2])
+    """
+    from tensordict import TensorDictBase
+
+    sizes = {"": list(td.batch_size)}
+    keys, values = [], []
+    for key, value in td.items(include_nested=True):
+        key = (key,) if isinstance(key, str) else tuple(key)
+        if isinstance(value, TensorDictBase):
+            sizes["/".join(key)] = list(value.batch_size)
+        else:
+            keys.append(list(key))
+            values.append(value.detach().cpu().clone())
+    return {"batch_sizes": sizes, "keys": keys, "values": values}
+
+
+def tensordict_from_plain(plain: Mapping, device=None):
+    """Inverse of :func:`tensordict_to_plain`."""
+    from tensordict import TensorDict
+
+    sizes = plain["batch_sizes"]
+    td = TensorDict(batch_size=sizes[""], device=device)
+    for sub in sorted((k for k in sizes if k), key=lambda k: k.count("/")):
+        td.set(tuple(sub.split("/")), TensorDict(batch_size=sizes[sub], device=device))
+    for key, value in zip(plain["keys"], plain["values"]):
+        td.set(tuple(key), value.to(device) if device is not None else value)
+    return td
+
+
 # ---------------------------------------------------------------------------- replay buffers
 def dump_buffer(buffer, path: str | Path) -> None:
     """Write a TorchRL replay buffer's storage, sampler and writer with their ``dumps``.
@@ -219,14 +261,20 @@ class CheckpointManager:
     def _name(self, step: int) -> str:
         return f"ckpt_{step:010d}"
 
-    def save(self, state: Mapping, *, step: int, buffer=None) -> Path:
+    def save(self, state: Mapping, *, step: int, buffer=None, name: str | None = None) -> Path:
         """Write ``state`` (and ``buffer``) as checkpoint ``step``; publish it atomically.
+
+        Args:
+            state: plain data (tensors, numbers, strings, containers).
+            step: the step number naming the folder ``ckpt_<step>``.
+            buffer: a TorchRL replay buffer to dump alongside.
+            name: a folder name to use instead of ``ckpt_<step>`` (not pruned).
 
         Returns:
             The checkpoint's folder.
         """
         self.root.mkdir(parents=True, exist_ok=True)
-        final = self.root / self._name(step)
+        final = self.root / (name or self._name(step))
         tmp = self.root / f".{final.name}.tmp-{os.getpid()}"
         if tmp.exists():
             shutil.rmtree(tmp)

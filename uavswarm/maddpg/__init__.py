@@ -5,7 +5,8 @@ Layers, bottom up: :mod:`~uavswarm.maddpg.config` (typed Table 3 configs),
 :mod:`~uavswarm.maddpg.losses` (``DDPGLoss`` per group with joint-action targets),
 :mod:`~uavswarm.maddpg.exploration` (OU noise), :mod:`~uavswarm.maddpg.learner` (optimisers,
 target updates, functional loss), :mod:`~uavswarm.maddpg.replay_factory` (the four replay
-arms) and :mod:`~uavswarm.maddpg.trainer` (collector loop, logging, checkpoints).
+arms), :mod:`~uavswarm.maddpg.trainer` (collector loop, logging, checkpoints) and
+:mod:`~uavswarm.maddpg.evaluation` (Table 4 metrics, random and scripted baselines).
 """
 
 from uavswarm.maddpg.config import (
@@ -17,11 +18,14 @@ from uavswarm.maddpg.config import (
     ReplayConfig,
     TrainConfig,
 )
+from uavswarm.maddpg.evaluation import EvalResult, evaluate, random_policy, scripted_policy_module
 from uavswarm.maddpg.learner import MADDPGLearner
 from uavswarm.maddpg.losses import MADDPGGroupLoss, MADDPGLoss
 from uavswarm.maddpg.models import GroupSpec, build_actor, build_critic
+from uavswarm.maddpg.trainer import MADDPGTrainer
 
 __all__ = [
+    "EvalResult",
     "ExplorationConfig",
     "GroupSpec",
     "LoggerConfig",
@@ -29,10 +33,14 @@ __all__ = [
     "MADDPGGroupLoss",
     "MADDPGLearner",
     "MADDPGLoss",
+    "MADDPGTrainer",
     "NetworkConfig",
     "RecipeConfig",
     "ReplayConfig",
     "TrainConfig",
     "build_actor",
     "build_critic",
+    "evaluate",
+    "random_policy",
+    "scripted_policy_module",
 ]

@@ -337,10 +337,10 @@ random_policy._is_policy_factory = True
 class ScriptedPolicy(TensorDictModuleBase):
     """The scripted red doctrine (:func:`uavswarm.scenario.scripted_policy`) as env actions.
 
-    It reads the battle state of the env it was built on (only red-knowable fields), so
-    it must be used with that env. Turn rate and acceleration go to action columns 0–1 of
-    every UAV; the attack UAVs' target choice becomes logits ``+1`` for the chosen target
-    and ``-1`` elsewhere (the env takes the argmax; column 2 is "hold fire").
+    It reads the battle state of the env it was built on (only red-knowable fields, through
+    ``SwarmEnv.scripted_action``), so it must be used with that env. The attack UAVs'
+    target choice becomes logits ``+1`` for the chosen target and ``-1`` elsewhere (the env
+    takes the argmax; column 2 is "hold fire").
 
     Args:
         env: a :class:`uavswarm.envs.SwarmEnv` (possibly inside a ``TransformedEnv``).
@@ -348,23 +348,15 @@ class ScriptedPolicy(TensorDictModuleBase):
 
     def __init__(self, env: EnvBase) -> None:
         super().__init__()
-        self.env = _base_env(env)
+        base = _base_env(env)
+        if not hasattr(base, "scripted_action"):
+            raise TypeError(f"{type(base).__name__} has no scripted_action(); the scripted baseline needs a SwarmEnv")
+        self.env = base
         self.in_keys = []
         self.out_keys = [("detect", "action"), ("attack", "action")]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        from uavswarm.scenario import N_DETECT, scripted_policy
-
-        state, const = _battle_state_and_constants(self.env)
-        turn, accel, choice = scripted_policy(state, const)  # (B, U), (B, U), (B, A)
-        motion = torch.stack([turn, accel], -1)  # (B, U, 2)
-        attack_dim = self.env.full_action_spec["attack", "action"].shape[-1]
-        n_logits = attack_dim - 2
-        logits = torch.full((*choice.shape, n_logits), -1.0, device=motion.device)
-        logits.scatter_(-1, choice.unsqueeze(-1), 1.0)
-        tensordict.set(("detect", "action"), motion[:, :N_DETECT].to(tensordict.device))
-        tensordict.set(("attack", "action"), torch.cat([motion[:, N_DETECT:], logits], -1).to(tensordict.device))
-        return tensordict
+        return self.env.scripted_action(tensordict)
 
 
 def scripted_policy_module(env: EnvBase) -> ScriptedPolicy:
@@ -383,13 +375,3 @@ def _base_env(env: EnvBase) -> EnvBase:
     while hasattr(env, "base_env"):
         env = env.base_env
     return env
-
-
-def _battle_state_and_constants(env: EnvBase):
-    state = getattr(env, "battle_state", None)
-    const = getattr(env, "battle_constants", None) or getattr(env, "const", None) or getattr(env, "constants", None)
-    if state is None or const is None:
-        raise TypeError(
-            f"{type(env).__name__} exposes no battle state/constants; the scripted baseline needs a uavswarm SwarmEnv"
-        )
-    return state, const

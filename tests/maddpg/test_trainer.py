@@ -1,0 +1,164 @@
+"""The off-policy loop (``MADDPGTrainer``) on small SwarmEnv battles: a seconds-long smoke run,
+TD errors reaching the sampler inside the loop, logging, and exact resume after an interrupt."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import subprocess
+import sys
+
+import pytest
+import torch
+from torchrl.data.replay_buffers import PrioritizedSampler, RandomSampler
+
+from uavswarm.checkpoint import CheckpointError
+from uavswarm.envs import SwarmEnv
+from uavswarm.maddpg.config import RecipeConfig
+from uavswarm.maddpg.trainer import MADDPGTrainer
+from uavswarm.replay import ForgettingWriter, RewardTDPrioritizedSampler
+
+MAX_STEPS = 12  # short battles so that episodes end inside a test
+
+
+def small_recipe(**replay) -> RecipeConfig:
+    return RecipeConfig.from_dict(
+        {
+            "name": "test",
+            "train": {"num_envs": 4, "frames_per_batch": 32, "total_frames": 192, "warmup_frames": 32,
+                      "eval_every": 0, "checkpoint_every": 2, "keep_checkpoints": 5, "progress_bar": False},
+            "maddpg": {"updates_per_batch": 3},
+            "network": {"hidden": [16, 16, 16]},
+            "replay": {"capacity": 4096, **replay},
+        }
+    )
+
+
+def env_fn(num_envs: int, seed: int):
+    return SwarmEnv("train-1", num_envs=num_envs, seed=seed, max_steps=MAX_STEPS)
+
+
+def test_smoke_training_run_logs_and_learns_something(tmp_path):
+    """A short run: counters add up, every update sends TD errors to the Reward-TD sampler,
+    the CSV logger holds finite losses, success rate and frames/s, networks changed."""
+    trainer = MADDPGTrainer(small_recipe(), output_dir=tmp_path, env_fn=env_fn)
+    before = {k: v.clone() for k, v in trainer.learner.actors.state_dict().items()}
+    metrics = trainer.train(progress=False)
+    assert trainer.frames == 192 and trainer.iterations == 6
+    assert trainer.learner.num_updates == 6 * 3  # warmup = first batch, then every batch
+    assert len(trainer.replay_buffer) == 192
+    assert trainer.episodes == 192 // MAX_STEPS  # 4 envs × 48 steps / 12 steps per battle
+    for key in ("loss/loss_value", "loss/loss_actor", "time/frames_per_s", "train/success_rate"):
+        assert key in metrics and torch.isfinite(torch.tensor(metrics[key]))
+    # TD priorities of sampled items moved away from the "new item" default
+    p_td = trainer.replay_buffer.sampler.priorities()["td"][:192]
+    assert p_td.unique().numel() > 10
+    after = trainer.learner.actors.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in before)
+    rows = list(csv.reader(open(tmp_path / "scalars" / "loss" / "loss_value.csv")))
+    assert len(rows) == 6 and all(torch.isfinite(torch.tensor(float(r[1]))) for r in rows)
+    assert (tmp_path / "scalars" / "train" / "success_rate.csv").is_file()
+    assert (tmp_path / "checkpoints" / "LATEST").is_file()
+
+
+@pytest.mark.parametrize(
+    "replay, sampler_cls, writer_name",
+    [
+        ({}, RewardTDPrioritizedSampler, "ForgettingWriter"),
+        ({"writer": "fifo"}, RewardTDPrioritizedSampler, "RoundRobinWriter"),
+        ({"sampler": "per", "writer": "fifo"}, PrioritizedSampler, "RoundRobinWriter"),
+        ({"sampler": "uniform", "writer": "fifo"}, RandomSampler, "RoundRobinWriter"),
+    ],
+)
+def test_trainer_uses_the_configured_replay_arm(replay, sampler_cls, writer_name):
+    trainer = MADDPGTrainer(small_recipe(**replay), env_fn=env_fn)
+    assert type(trainer.replay_buffer.sampler) is sampler_cls
+    assert type(trainer.replay_buffer.writer).__name__ == writer_name
+    trainer.collect(32)
+    out = trainer.train_step()
+    assert torch.isfinite(out["loss"])
+    if isinstance(trainer.replay_buffer.writer, ForgettingWriter):
+        assert trainer.replay_buffer.writer.sampler is trainer.replay_buffer.sampler
+
+
+def test_per_arm_priorities_follow_td_errors_in_the_loop():
+    """With TorchRL's PER, train_step leaves the sampled items at (|δ| + eps)^α."""
+    trainer = MADDPGTrainer(small_recipe(sampler="per", writer="fifo"), env_fn=env_fn)
+    trainer.collect(64)
+    sampler = trainer.replay_buffer.sampler
+    default = sampler._sum_tree[63]
+    for _ in range(5):
+        trainer.train_step()
+    tree = torch.tensor([sampler._sum_tree[i] for i in range(64)])
+    assert (tree != default).sum() >= 20
+
+
+def _params(trainer):
+    return {k: v.clone() for k, v in trainer.learner.state_dict().items()}
+
+
+def test_resume_after_interrupt_continues_the_run_exactly(tmp_path):
+    """Interrupt a run mid-iteration, resume from its last checkpoint and finish: networks,
+    targets, optimisers, noise, buffer contents and priorities, counters, and the battles in
+    flight equal those of an uninterrupted run, bit for bit."""
+    full = MADDPGTrainer(small_recipe(), output_dir=tmp_path / "full", env_fn=env_fn)
+    full.train(progress=False)
+
+    crashed = MADDPGTrainer(small_recipe(), output_dir=tmp_path / "crash", env_fn=env_fn)
+    calls = {"n": 0}
+    real_step = crashed.train_step
+
+    def dying_step():
+        calls["n"] += 1
+        if calls["n"] == 11:  # during iteration 4 (3 updates per iteration); last checkpoint: iteration 2
+            raise KeyboardInterrupt
+        return real_step()
+
+    crashed.train_step = dying_step
+    with pytest.raises(KeyboardInterrupt):
+        crashed.train(progress=False)
+    assert crashed.iterations == 3  # killed during iteration 4; last checkpoint: iteration 2
+
+    resumed = MADDPGTrainer(small_recipe(), output_dir=tmp_path / "crash", env_fn=env_fn, resume=True)
+    assert (resumed.frames, resumed.iterations) == (64, 2)
+    resumed.train(progress=False)
+
+    assert (resumed.frames, resumed.iterations, resumed.episodes) == (full.frames, full.iterations, full.episodes)
+    assert resumed.learner.num_updates == full.learner.num_updates
+    a, b = _params(full), _params(resumed)
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(b[k], a[k], rtol=0, atol=0, msg=k)
+    opt_a = full.learner.actor_optimizer.state_dict()["state"]
+    opt_b = resumed.learner.actor_optimizer.state_dict()["state"]
+    for i in opt_a:
+        torch.testing.assert_close(opt_b[i]["exp_avg"], opt_a[i]["exp_avg"], rtol=0, atol=0)
+    sa, sb = full.replay_buffer.sampler.priorities(), resumed.replay_buffer.sampler.priorities()
+    torch.testing.assert_close(sb["td"], sa["td"], rtol=0, atol=0)
+    torch.testing.assert_close(full.replay_buffer.storage[:192]["state"], resumed.replay_buffer.storage[:192]["state"])
+    torch.testing.assert_close(full.env.base_env.battle_state.uav_pos, resumed.env.base_env.battle_state.uav_pos)
+
+
+def test_checkpoint_of_other_network_shape_is_refused(tmp_path):
+    trainer = MADDPGTrainer(small_recipe(), output_dir=tmp_path, env_fn=env_fn)
+    trainer.collect(32)
+    path = trainer.save_checkpoint(tmp_path / "manual")
+    wide = RecipeConfig.from_dict({**small_recipe().to_dict(), "network": {"hidden": [8, 8, 8]}})
+    other = MADDPGTrainer(wide, env_fn=env_fn)
+    with pytest.raises(CheckpointError, match="does not fit"):
+        other.load_checkpoint(path)
+    same = MADDPGTrainer(small_recipe(), env_fn=env_fn)
+    same.load_checkpoint(path)
+    assert same.frames == 32 and len(same.replay_buffer) == 32
+
+
+def test_wandb_is_not_imported_unless_selected():
+    """Importing and running the trainer with the CSV logger never imports wandb."""
+    code = (
+        "import sys; from uavswarm.maddpg.trainer import MADDPGTrainer, make_logger; "
+        "from uavswarm.maddpg.config import RecipeConfig; import tempfile; "
+        "make_logger(RecipeConfig(), tempfile.mkdtemp() + '/run'); "
+        "assert 'wandb' not in sys.modules, 'wandb imported'"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
