@@ -9,7 +9,8 @@ states of one battle so frames show the UAV tracks and the shots of the last ste
 and writes it as a GIF (:func:`save_gif`). What each mark means is in ``docs/rendering.md``.
 
 A :class:`BattleRenderer` builds its figure and artists once and only moves them from frame to
-frame, so a frame costs a few tens of milliseconds.
+frame, so a frame costs a few tens of milliseconds. matplotlib is imported on first use, so
+importing :mod:`uavswarm.envs` stays cheap for training processes that never draw.
 """
 
 from __future__ import annotations
@@ -22,12 +23,6 @@ from typing import Any, Mapping
 
 import numpy as np
 import torch
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import LineCollection
-from matplotlib.colors import to_rgba
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
-from matplotlib.patches import Circle, Patch, Polygon
 
 from uavswarm.scenario.config import N_ATTACK, N_DETECT, N_FIRE_UNITS, N_UAV
 from uavswarm.scenario.state import BattleConstants, BattleState
@@ -133,6 +128,9 @@ class BattleRenderer:
     def __init__(self, size: tuple[int, int] = (640, 640)):
         if len(size) != 2 or min(size) < 64 or max(size) > 4096 or any(int(v) != v for v in size):
             raise ValueError(f"size={size!r} must be (width, height) in whole pixels between 64 and 4096")
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
         self.size = (int(size[0]), int(size[1]))
         width, height = self.size
         dpi = 100
@@ -159,6 +157,9 @@ class BattleRenderer:
         return points * self._scale
 
     def _build(self) -> None:
+        from matplotlib.collections import LineCollection
+        from matplotlib.patches import Circle, Polygon
+
         ax, fs, c = self.ax, self._fs, COLORS
         ax.set_facecolor(c["background"])
         ax.set_aspect("equal", adjustable="box")
@@ -235,6 +236,9 @@ class BattleRenderer:
         self._legend(ax)
 
     def _legend(self, ax) -> None:
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Patch
+
         c, lw = COLORS, self._scale
         tri = dict(marker=(3, 0, -90), linestyle="none", ms=8 * lw, mec="black", mew=0.5 * lw)
         handles = [
@@ -287,8 +291,10 @@ class BattleRenderer:
         return np.stack([tip, back + 0.35 * length * side, back - 0.35 * length * side])
 
     @staticmethod
-    def _style_circle(circle: Circle, center, radius, *, edge, face="none", ls="-", lw=1.0, alpha=1.0,
+    def _style_circle(circle, center, radius, *, edge, face="none", ls="-", lw=1.0, alpha=1.0,
                       visible=True) -> None:
+        from matplotlib.colors import to_rgba
+
         circle.set_visible(visible)
         if not visible:
             return
@@ -323,6 +329,8 @@ class BattleRenderer:
         Returns:
             ``np.ndarray`` of shape ``(height, width, 3)``, dtype ``uint8``.
         """
+        from matplotlib.colors import to_rgba
+
         s = _one_battle(state, index)
         cfg = const.cfg
         c, lw = COLORS, self._scale
