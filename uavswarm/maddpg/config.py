@@ -18,7 +18,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-from uavswarm.config import Config, ConfigError, check_choice, check_range
+from pathlib import Path
+
+from uavswarm.config import Config, ConfigError, check_choice, check_range, load_toml
 
 __all__ = [
     "NetworkConfig",
@@ -30,6 +32,7 @@ __all__ = [
     "EvalConfig",
     "RecipeConfig",
     "REPLAY_ARMS",
+    "load_recipe",
 ]
 
 #: The four replay arms of the paper's Fig. 8-9: (sampler, writer).
@@ -39,6 +42,12 @@ REPLAY_ARMS = {
     "per": ("per", "fifo"),
     "uniform": ("uniform", "fifo"),
 }
+
+
+def _check_scenario(key: str, name: str) -> None:
+    from uavswarm.scenario import SCENARIO_NAMES  # scenario sits below maddpg: allowed
+
+    check_choice(key, name, SCENARIO_NAMES)
 
 
 @dataclasses.dataclass
@@ -245,6 +254,7 @@ class TrainConfig(Config):
     progress_bar: bool = True
 
     def check(self) -> None:
+        _check_scenario("scenario", self.scenario)
         check_range("num_envs", self.num_envs, 1)
         check_range("frames_per_batch", self.frames_per_batch, 1)
         if self.frames_per_batch % self.num_envs:
@@ -301,6 +311,8 @@ class EvalConfig(Config):
 
     def check(self) -> None:
         self.scenarios = tuple(self.scenarios)
+        for name in self.scenarios:
+            _check_scenario("scenarios", name)
         check_range("battles", self.battles, 1)
 
 
@@ -332,3 +344,21 @@ class RecipeConfig(Config):
             raise ConfigError(
                 f"replay.capacity={self.replay.capacity} is smaller than maddpg.minibatch_size={self.maddpg.minibatch_size}"
             )
+
+
+def load_recipe(path: str | Path) -> RecipeConfig:
+    """Read and validate a MADDPG recipe TOML file (``recipes/maddpg*.toml``).
+
+    Every unknown key, wrong type or out-of-range value raises a one-line
+    :class:`~uavswarm.config.ConfigError` naming the file and the dotted key, before
+    anything is built.
+
+    Args:
+        path: the ``.toml`` file.
+
+    Examples:
+        >>> cfg = load_recipe("recipes/maddpg_rper_forget.toml")  # doctest: +SKIP
+        >>> cfg.replay.sampler, cfg.maddpg.tau                       # doctest: +SKIP
+        ('rtd', 0.01)
+    """
+    return load_toml(path, RecipeConfig)

@@ -1,0 +1,88 @@
+"""MADDPG recipes: every file in recipes/ loads into the intended config, and bad values are
+one-line errors naming the key, raised before any work starts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from uavswarm.config import ConfigError
+from uavswarm.maddpg.config import REPLAY_ARMS, RecipeConfig, load_recipe
+from uavswarm.maddpg.trainer import arm_name
+
+RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+
+
+@pytest.mark.parametrize(
+    "file, arm",
+    [
+        ("maddpg_rper_forget.toml", "rtd+forgetting"),
+        ("maddpg_rper_fifo.toml", "rtd+fifo"),
+        ("maddpg_per.toml", "per"),
+        ("maddpg_uniform.toml", "uniform"),
+    ],
+)
+def test_arm_recipes_differ_only_in_replay(file, arm):
+    """The four Fig. 8–9 arms: same loop and learner (Table 3), only the replay arm differs."""
+    cfg = load_recipe(RECIPES / file)
+    assert (cfg.replay.sampler, cfg.replay.writer) == REPLAY_ARMS[arm]
+    assert arm_name(cfg) == arm
+    default = load_recipe(RECIPES / "maddpg_rper_forget.toml")
+    for table in ("train", "maddpg", "network", "exploration"):
+        assert getattr(cfg, table) == getattr(default, table), table
+    assert cfg.replay.capacity == 100_000
+    if arm == "per":
+        assert cfg.replay.alpha == 0.6
+
+
+def test_default_recipe_holds_table3():
+    cfg = load_recipe(RECIPES / "maddpg_rper_forget.toml")
+    m = cfg.maddpg
+    assert (m.gamma, m.actor_lr, m.critic_lr, m.tau, m.minibatch_size) == (0.95, 1e-4, 5e-4, 0.01, 32)
+    assert cfg.train.frames_per_batch == 1024
+    assert len(cfg.network.hidden) == 3
+    assert cfg == RecipeConfig.from_dict({"name": cfg.name, "description": cfg.description, **{
+        k: v for k, v in cfg.to_dict().items() if k not in ("name", "description")}})
+    # the file states every Table 3 default explicitly and equal to the code's defaults
+    assert cfg.maddpg == RecipeConfig().maddpg and cfg.replay == RecipeConfig().replay
+
+
+def test_every_maddpg_recipe_file_loads():
+    files = sorted(RECIPES.glob("maddpg*.toml"))
+    assert len(files) >= 5
+    for f in files:
+        assert load_recipe(f).name == f.stem
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[train]\nnum_env = 64\n", "unknown key 'num_env' in bad.train"),
+        ("[maddpg]\ngamma = \"0.95\"\n", "bad.maddpg: gamma='0.95' has type str, expected float"),
+        ("[maddpg]\ntau = 1.5\n", "bad.maddpg: tau=1.5 is out of range: must be <= 1.0"),
+        ("[replay]\nrho = -0.1\n", "bad.replay: rho=-0.1 is out of range: must be >= 0.0"),
+        ("[replay]\nsampler = \"prioritized\"\n", "bad.replay: sampler='prioritized' is not one of"),
+        ("[replay]\nsampler = \"per\"\n", "writer='forgetting' needs sampler='rtd'"),
+        ("[train]\nscenario = \"train-9\"\n", "bad.train: scenario='train-9' is not one of"),
+        ("[train]\nnum_envs = 48\nframes_per_batch = 1024\n", "frames_per_batch=1024 must be a multiple of num_envs=48"),
+        ("[network]\nhidden = [64, 0, 64]\n", "bad.network: hidden=0 is out of range"),
+        ("[logger]\nbackend = \"tensorboard\"\n", "bad.logger: backend='tensorboard' is not one of"),
+        ("[eval]\nscenarios = [\"test-3\"]\n", "bad.eval: scenarios='test-3' is not one of"),
+        ("[replay]\ncapacity = 16\n", "replay.capacity=16 is smaller than maddpg.minibatch_size=32"),
+        ("learning_rate = 0.1\n", "unknown key 'learning_rate' in bad"),
+        ("[train\n", "not valid TOML"),
+    ],
+)
+def test_bad_recipe_values_are_one_line_errors_naming_the_key(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_recipe(path)
+    assert message in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_missing_recipe_file():
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_recipe("recipes/nope.toml")
