@@ -143,14 +143,21 @@ class BattleRenderer:
         self._build()
         # Everything but the axes decoration and the legend changes per frame: those are drawn
         # once into a cached background (blitting), which keeps a frame cheap.
+        # The header texts change only on events; they are drawn when they change and restored
+        # from a copy otherwise (glyph rendering is the dearest part of a frame).
+        self._header = [self._title, *self._status, self._badge]
         self._dynamic = sorted(
-            [*self.ax.patches, *self.ax.lines, *self.ax.collections, *self.ax.texts, *self.fig.texts],
+            [*self.ax.patches, *self.ax.lines, *self.ax.collections, *self.ax.texts,
+             *(t for t in self.fig.texts if t not in self._header)],
             key=lambda a: a.get_zorder(),
         )
-        for artist in self._dynamic:
+        for artist in [*self._dynamic, *self._header]:
             artist.set_animated(True)
         self._background = None
         self._legend_region = None
+        self._header_bbox = None
+        self._header_key: tuple | None = None
+        self._header_region = None
 
     # ------------------------------------------------------------------ construction
     def _fs(self, points: float) -> float:
@@ -230,6 +237,8 @@ class BattleRenderer:
                           fontsize=fs(7.5), color=col)
             for k, col in enumerate((c["blue"], c["attack"]))
         ]
+        self._clock = self.fig.text(0.975, 1.0 - 0.03 * 640 / self.size[1], "", ha="right", va="center",
+                                    fontsize=fs(8), color="#333333")
         self._badge = self.fig.text(0.975, 1.0 - 0.081 * 640 / self.size[1], "", ha="right", va="center",
                                     fontsize=fs(10), fontweight="bold",
                                     bbox=dict(boxstyle="round,pad=0.3", fc="white", ec="black", lw=lw))
@@ -345,6 +354,11 @@ class BattleRenderer:
             self.canvas.draw()  # the static part only: dynamic artists are animated
             self._background = self.canvas.copy_from_bbox(self.fig.bbox)
             self._legend_region = self.canvas.copy_from_bbox(self._legend_artist.get_window_extent())
+            from matplotlib.transforms import Bbox
+
+            top = self.ax.get_window_extent().y1 + 1
+            self._header_bbox = Bbox.from_extents(0, top, self.size[0], self.size[1])
+            self._header_key = None
 
         past = self._past_states(history, index)
 
@@ -476,8 +490,11 @@ class BattleRenderer:
 
         # ---- text
         step = int(s.step)
-        self._title.set_text(f"UAV swarm battle — {cfg.name} — step {step}/{cfg.max_steps}"
-                             f" ({step * cfg.dt / 60:.1f} min)")
+        self._title.set_text(f"UAV swarm battle — {cfg.name}")
+        clock = f"step {step}/{cfg.max_steps} · {step * cfg.dt / 60:.1f} min"
+        if info:
+            clock += "".join(f" · {k} {float(v):.2f}" for k, v in info.items())
+        self._clock.set_text(clock)
         radars_dead = int(dead.sum())
         blue = (f"Blue losses: radars {radars_dead}/{N_FIRE_UNITS} · command post "
                 f"{'DESTROYED' if bool(s.command_post_destroyed) else 'intact'} · airport "
@@ -485,8 +502,6 @@ class BattleRenderer:
         red = (f"Red: detect UAVs {int(alive[:N_DETECT].sum())}/{N_DETECT} · attack UAVs "
                f"{int(alive[N_DETECT:].sum())}/{N_ATTACK} · ARM {int(_np(s.arm_left).sum())} · "
                f"ATG {int(_np(s.atg_left).sum())}")
-        if info:
-            red += "".join(f" · {k} {float(v):.2f}" for k, v in info.items())
         self._status[0].set_text(blue)
         self._status[1].set_text(red)
         outcome = battle_outcome(s, const)
@@ -496,6 +511,14 @@ class BattleRenderer:
         self._badge.get_bbox_patch().set_edgecolor(badge_color)
 
         self.canvas.restore_region(self._background)
+        key = (*(t.get_text() for t in self._header), badge_color)
+        if key == self._header_key:
+            self.canvas.restore_region(self._header_region)
+        else:
+            for artist in self._header:
+                self.fig.draw_artist(artist)
+            self._header_region = self.canvas.copy_from_bbox(self._header_bbox)
+            self._header_key = key
         for artist in self._dynamic:
             if artist.get_visible():
                 self.fig.draw_artist(artist)
@@ -677,7 +700,8 @@ def record_episode(
     size: tuple[int, int] = (640, 640),
     hold_last: int = 6,
     progress: bool = False,
-) -> Path:
+    return_tensordict: bool = False,
+) -> Path | tuple[Path, Any]:
     """Play one episode of a :class:`~uavswarm.envs.SwarmEnv` and save battle ``index`` as a GIF.
 
     The episode runs from ``env.reset()`` until battle ``index`` is done (or ``max_steps``
@@ -695,9 +719,11 @@ def record_episode(
         size: frame ``(width, height)`` in pixels.
         hold_last: extra copies of the final frame.
         progress: show a tqdm bar.
+        return_tensordict: also return the last step's ``"next"`` tensordict (its
+            ``("episode", k)`` entries hold the battle's outcome).
 
     Returns:
-        the path written.
+        the path written (and the last ``"next"`` tensordict if ``return_tensordict``).
 
     Examples:
         >>> from uavswarm.envs import SwarmEnv  # doctest: +SKIP
@@ -714,6 +740,7 @@ def record_episode(
         raise ValueError(f"max_steps={max_steps!r} must be >= 1")
     recorder = EpisodeRecorder(env.const, index=index, size=size)
     td = env.reset()
+    last = td
     recorder.record(env.battle_state, info={"return": 0.0})
     bar = None
     if progress:
@@ -728,11 +755,13 @@ def record_episode(
             if ("next", "episode", "return") in td.keys(include_nested=True):
                 info = {"return": float(td["next", "episode", "return"][index].reshape(-1)[0])}
             recorder.record(env.battle_state, info=info)
+            last = td["next"]
             if bar is not None:
                 bar.update(1)
-            if bool(td["next", "done"][index].any()):
+            if bool(last["done"][index].any()):
                 break
             td = step_mdp(td)
     if bar is not None:
         bar.close()
-    return recorder.save(path, fps=fps, hold_last=hold_last)
+    written = recorder.save(path, fps=fps, hold_last=hold_last)
+    return (written, last) if return_tensordict else written
