@@ -3,7 +3,10 @@
 :class:`MetaWeightsConfig` holds the Adam-like meta-weight hyperparameters of eq. 20 and
 Algorithm 1 (lines 11–15); :class:`MetaTrainerConfig` holds the rest of Algorithm 1 (task batch,
 inner loop, meta step) and nests a :class:`MetaWeightsConfig` under ``weights`` so a recipe's
-``[meta]`` / ``[meta.weights]`` TOML tables map straight onto it. Defaults are Table 3's numbers
+``[meta]`` / ``[meta.weights]`` TOML tables map straight onto it. :class:`MetaRecipeConfig` is a
+whole MW-MADDPG / MAML-MADDPG recipe: the meta-trainer, the task distribution
+(:class:`TaskConfig`), the meta-training run (:class:`MetaTrainConfig`), the meta-test
+(:class:`MetaTestConfig`) and the MADDPG tables shared with :mod:`uavswarm.maddpg.config`. Defaults are Table 3's numbers
 where the paper gives one; the others are documented in ``docs/meta.md``.
 """
 
@@ -20,6 +23,7 @@ __all__ = [
     "MetaTrainConfig",
     "MetaTestConfig",
     "MetaRecipeConfig",
+    "load_meta_recipe",
 ]
 
 
@@ -315,3 +319,22 @@ class MetaRecipeConfig(Config):
     def method(self) -> str:
         """``"mw-maddpg"`` or ``"maml-maddpg"`` (from ``meta.weighting``)."""
         return "maml-maddpg" if self.meta.weighting == "uniform" else "mw-maddpg"
+
+
+def load_meta_recipe(path) -> MetaRecipeConfig:
+    """Read and validate a meta-learning recipe (``recipes/mw_maddpg*.toml``, ``recipes/maml_maddpg*.toml``).
+
+    Every unknown key, wrong type or out-of-range value raises a one-line
+    :class:`~uavswarm.config.ConfigError` naming the file and the dotted key, before anything
+    is built.
+
+    Args:
+        path: the ``.toml`` file.
+
+    Examples:
+        >>> load_meta_recipe("recipes/maml_maddpg.toml").method  # doctest: +SKIP
+        'maml-maddpg'
+    """
+    from uavswarm.config import load_toml
+
+    return load_toml(path, MetaRecipeConfig)
