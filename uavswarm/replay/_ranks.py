@@ -59,6 +59,8 @@ class IncrementalRanks:
         device: where the tensors live.
         fold_every: fold the added/removed chunks into the sorted snapshot after this many
             updates (a speed knob; results are exact for any value).
+        scratch: optional ``int32`` tensor of at least ``capacity + 2`` elements used as
+            working memory (two engines of one sampler share one).
 
     Examples:
         >>> ranks = IncrementalRanks(4)
@@ -67,45 +69,66 @@ class IncrementalRanks:
         tensor([3, 1, 2], dtype=torch.int32)
         >>> ranks.replace(torch.tensor([1]), torch.tensor([0.0]))
         >>> ranks.rank[:3]
-        tensor([1, 3, 2], dtype=torch.int32)
+        tensor([2, 3, 1], dtype=torch.int32)
     """
 
-    def __init__(self, capacity: int, device: torch.device | str | None = None, fold_every: int = 4):
+    def __init__(
+        self,
+        capacity: int,
+        device: torch.device | str | None = None,
+        fold_every: int = 2,
+        scratch: torch.Tensor | None = None,
+    ):
         self.capacity = int(capacity)
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.fold_every = int(fold_every)
         self.values = torch.zeros(self.capacity, dtype=torch.float32, device=self.device)
         self.rank = torch.ones(self.capacity, dtype=torch.int32, device=self.device)
+        # Same shape; slots at or beyond hi hold 1 in both (the gather output of replace()).
+        self._rank_spare = torch.ones(self.capacity, dtype=torch.int32, device=self.device)
         self.occupied = torch.zeros(self.capacity, dtype=torch.bool, device=self.device)
         self.n = 0  # number of occupied slots
         self.hi = 0  # 1 + highest slot ever written: every tensor pass runs on [:hi]
-        # Scratch for the rank map M over old ranks 0..n+1 (int32, reused to avoid allocations).
-        self._diff = torch.empty(self.capacity + 2, dtype=torch.int32, device=self.device)
+        if scratch is None:
+            scratch = torch.empty(self.capacity + 2, dtype=torch.int32, device=self.device)
+        if scratch.dtype != torch.int32 or scratch.numel() < self.capacity + 2:
+            raise ValueError("scratch must be an int32 tensor of at least capacity + 2 elements")
+        self._diff = scratch  # the rank map M over old ranks 0..n+1
         self._snapshot = torch.empty(0, dtype=torch.float32, device=self.device)
         self._added: list[torch.Tensor] = []
         self._removed: list[torch.Tensor] = []
+        self._neg_inf = torch.tensor(float("-inf"), device=self.device)
+        self._one = torch.ones(1, dtype=torch.int32, device=self.device)
 
     # -- multiset counts -------------------------------------------------------------------
-    def _count_greater(self, w: torch.Tensor, *, strict: bool) -> torch.Tensor:
-        """``#{stored v > w}`` (strict) or ``#{stored v >= w}``, exact, for a batch ``w``."""
-        right = strict  # searchsorted(right=True) counts v <= w, right=False counts v < w
-        count = self._snapshot.numel() - torch.searchsorted(self._snapshot, w, right=right)
+    def _count_greater(self, w_sorted: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(#{v > w}, #{v >= w})`` over the stored multiset for an ascending batch ``w``.
+
+        ``#{v >= w} = #{v > prev(w)}`` with ``prev`` the next float below ``w`` (values are
+        finite), so one ``searchsorted`` per sorted piece answers both counts.
+        """
+        k = w_sorted.numel()
+        queries = torch.cat([w_sorted, torch.nextafter(w_sorted, self._neg_inf)])
+        count = self._snapshot.numel() - torch.searchsorted(self._snapshot, queries, right=True)
         for chunk in self._added:
-            count += chunk.numel() - torch.searchsorted(chunk, w, right=right)
+            count += chunk.numel() - torch.searchsorted(chunk, queries, right=True)
         for chunk in self._removed:
-            count -= chunk.numel() - torch.searchsorted(chunk, w, right=right)
-        return count
+            count -= chunk.numel() - torch.searchsorted(chunk, queries, right=True)
+        return count[:k], count[k:]
 
     def _fold(self) -> None:
         """Rebuild the sorted snapshot from the (exact) ranks; drop the chunks."""
-        hi = self.hi
-        occupied = self.occupied[:hi]
+        hi, n = self.hi, self.n
         # An item of rank k sits at descending position k-1; ties leave +inf holes after it,
         # which a running minimum fills with the tied value (the multiset, sorted descending).
-        descending = torch.full((self.n,), float("inf"), dtype=torch.float32, device=self.device)
-        if self.n:
-            pos = (self.rank[:hi][occupied] - 1).long()
-            descending.index_put_((pos,), self.values[:hi][occupied])
+        descending = torch.full((n,), float("inf"), dtype=torch.float32, device=self.device)
+        if n:
+            if n == hi:  # every slot below hi is occupied: no masking pass (the usual case)
+                pos, values = (self.rank[:hi] - 1).long(), self.values[:hi]
+            else:
+                occupied = self.occupied[:hi]
+                pos, values = (self.rank[:hi][occupied] - 1).long(), self.values[:hi][occupied]
+            descending.scatter_(0, pos, values)
             descending = descending.cummin(0).values
         self._snapshot = descending.flip(0)
         self._added.clear()
@@ -122,8 +145,11 @@ class IncrementalRanks:
         """
         if slots.numel() == 0:
             return
+        new_sorted, order = new_values.sort()
+        slots = slots[order]
         was_occupied = self.occupied[slots]
-        removed_slots = slots[was_occupied]
+        all_occupied = bool(was_occupied.all())
+        removed_slots = slots if all_occupied else slots[was_occupied]
         old_values = self.values[removed_slots]
         old_ranks = self.rank[removed_slots]
         n_old = self.n
@@ -131,32 +157,35 @@ class IncrementalRanks:
         self.hi = max(self.hi, int(slots.max()) + 1)
         hi = self.hi
 
-        new_sorted = new_values.sort().values
         old_sorted = old_values.sort().values
+        k = new_sorted.numel()
+        # Among the new values, #{w' > w} for each (ascending, so ties resolved by searchsorted).
+        n_new_above = k - torch.searchsorted(new_sorted, new_sorted, right=True)
         if n_old:
-            n_greater_old = self._count_greater(new_values, strict=True)  # g(w)
-            n_greater_eq_old = self._count_greater(new_values, strict=False)  # e(w)
+            n_greater_old, n_greater_eq_old = self._count_greater(new_sorted)  # g(w), e(w)
             # Rank map over old ranks k = 1..n_old: M[k] = k - #{rank(o) < k} + #{e(w) < k}.
             diff = self._diff[: n_old + 2]
             diff.fill_(1)
             diff[0] = 0
-            ones = torch.ones(1, dtype=torch.int32, device=self.device)
-            diff.index_add_(0, (old_ranks + 1).long(), ones.expand(old_ranks.numel()), alpha=-1)
-            diff.index_add_(0, n_greater_eq_old + 1, ones.expand(new_values.numel()))
-            rank_map = diff.cumsum(0, dtype=torch.int32)
-            self.rank[:hi] = rank_map.index_select(0, self.rank[:hi])
-            if self.n < hi:
+            one = self._one.expand(max(old_ranks.numel(), k))
+            diff.index_add_(0, old_ranks + 1, one[: old_ranks.numel()], alpha=-1)
+            diff.index_add_(0, n_greater_eq_old + 1, one[:k])
+            rank_map = diff.cumsum_(0)
+            # Gather into the spare buffer and swap (no copy, no allocation of n items).
+            torch.index_select(rank_map, 0, self.rank[:hi], out=self._rank_spare[:hi])
+            self.rank, self._rank_spare = self._rank_spare, self.rank
+            if n_old < hi:
                 # Empty slots below hi (rare: writers fill slots in order) keep a dummy rank 1
                 # so that it always indexes inside the next rank map.
                 self.rank[:hi].masked_fill_(~self.occupied[:hi], 1)
-            n_old_above = old_sorted.numel() - torch.searchsorted(old_sorted, new_values, right=True)
+            n_old_above = old_sorted.numel() - torch.searchsorted(old_sorted, new_sorted, right=True)
+            new_rank = 1 + n_greater_old - n_old_above + n_new_above
         else:
-            n_greater_old = torch.zeros_like(slots)
-            n_old_above = torch.zeros_like(slots)
-        n_new_above = new_sorted.numel() - torch.searchsorted(new_sorted, new_values, right=True)
-        self.rank[slots] = (1 + n_greater_old - n_old_above + n_new_above).to(torch.int32)
-        self.values[slots] = new_values
-        self.occupied[slots] = True
+            new_rank = 1 + n_new_above
+        self.rank[slots] = new_rank.to(torch.int32)
+        self.values[slots] = new_sorted
+        if not all_occupied:
+            self.occupied[slots] = True
         self.n = n_new
 
         self._added.append(new_sorted)
@@ -173,6 +202,7 @@ class IncrementalRanks:
         nonzero = self.occupied.nonzero()
         self.hi = int(nonzero.max()) + 1 if self.n else 0
         self.rank.fill_(1)
+        self._rank_spare.fill_(1)
         if self.n:
             self.rank[self.occupied] = exact_ranks(self.values[self.occupied])
         self._fold()
@@ -181,6 +211,7 @@ class IncrementalRanks:
         """Empty every slot."""
         self.values.zero_()
         self.rank.fill_(1)
+        self._rank_spare.fill_(1)
         self.occupied.zero_()
         self.n = 0
         self.hi = 0
@@ -194,6 +225,6 @@ class IncrementalRanks:
         return float(torch.where(self.occupied[:hi], self.values[:hi], float("-inf")).max())
 
     def nbytes(self) -> int:
-        """Bytes held by the per-slot tensors and the snapshot/chunks (for the memory report)."""
-        tensors = [self.values, self.rank, self.occupied, self._diff, self._snapshot, *self._added, *self._removed]
+        """Bytes held by the per-slot tensors and the snapshot/chunks (scratch excluded)."""
+        tensors = [self.values, self.rank, self._rank_spare, self.occupied, self._snapshot, *self._added, *self._removed]
         return sum(t.numel() * t.element_size() for t in tensors)

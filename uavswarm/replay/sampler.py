@@ -34,6 +34,8 @@ NestedKey = str | tuple[str, ...]
 # float32 represents every integer rank exactly up to 2**24.
 _MAX_CAPACITY = 2**24
 _STATE_FILE = "reward_td_sampler.pt"
+# Items per block of the two-level inverse-CDF draw (block sums, then a scan inside one block).
+_BLOCK = 32
 
 
 def _check_real(name: str, value: Any) -> float:
@@ -66,30 +68,42 @@ class RewardTDPrioritizedSampler(Sampler):
 
     * ``P_T(i) = |δ_i| + ε`` (eq. 21) and ``P_r(i) = r_i + ε`` (eq. 22);
     * ``rank_T``, ``rank_r``: descending competition ranks, ``rank(i) = 1 + #{j: P(j) > P(i)}``
-      — rank 1 is the largest, equal priorities share the smallest rank, slot order never
-      matters;
+      — rank 1 is the largest, equal priorities share the smallest rank, slot order and
+      insertion history never matter (deterministic tie-breaking by construction);
     * ``rank_C = ρ·rank_r + (1−ρ)·rank_T`` (eq. 23), ``P_C = (1/rank_C)^η`` (eq. 24);
     * ``p_i ∝ P_C(i)`` if ``m_i ≤ ψ`` else ``0`` (eq. 25–26), ``m_i`` = times item ``i`` was
       drawn since it was written. Ranks are taken over all stored items, forgotten ones
       included (as in the paper, eq. 26 zeroes ``p_i`` after eq. 25); the remaining mass is
-      renormalized for drawing.
+      renormalized for drawing. A batch is drawn i.i.d. (with replacement, like TorchRL's
+      PER) from the distribution as it stands when :meth:`sample` is called; the counts of
+      the drawn items are then increased, so an item is eligible in a batch iff ``m_i ≤ ψ``
+      before that batch.
 
     Rewards are read from the stored data the first time the sampler touches newly written
     items (``sample``, ``update_priority``, eviction); a list of reward keys, or rewards with
     extra (agent) dimensions, are averaged: mean over each key's trailing dimensions, then mean
     over keys. New items enter with ``P_T`` equal to the current maximum stored ``P_T``
-    (``1 + ε`` in an empty buffer), as in PER. TD priorities given to
+    (``1 + ε`` in an empty buffer), as in PER, so each is drawn soon. TD priorities given to
     :meth:`update_priority` are aggregated the same way (``|·|`` first, then the mean over
     trailing dimensions). TorchRL's DQN/DDPG losses write ``δ²`` as ``"td_error"``; ranks are
-    invariant under that monotone map for one agent.
+    invariant under that monotone map for one value per transition.
 
     When every stored item is forgotten, ``when_all_forgotten="reset"`` (default) starts a new
     round: all counts ``m_i`` are set to 0 and sampling goes on; ``"raise"`` raises a
-    ``RuntimeError`` instead (and :meth:`can_sample` turns ``False``).
+    ``RuntimeError`` instead (and :meth:`can_sample` turns ``False``) until new data arrive.
 
     Importance weights (``beta`` not ``None``) follow TorchRL's ``PrioritizedSampler``:
-    ``w_i = (p_i / min_j p_j)^{-β}`` over the sampleable items, returned as
-    ``info["priority_weight"]`` so that ``DQNLoss``/``DDPGLoss`` weight their losses.
+    ``w_i = (p_i / min_j p_j)^{-β}`` over the sampleable items, i.e.
+    ``(rank_C(i) / max_j rank_C(j))^{η·β}``, returned as ``info["priority_weight"]`` so that
+    ``DQNLoss``/``DDPGLoss`` weight their losses.
+
+    Staleness. With ``refresh_every=1`` (default) every TD update is reflected in the very
+    next draw: the distribution is exactly eq. 25–26 of the current priorities. With
+    ``refresh_every=k > 1`` the TD updates of up to ``k - 1`` :meth:`update_priority` calls
+    may wait (they are applied together, at the first :meth:`sample` after the ``k``-th call,
+    and at once on any write, eviction, :meth:`refresh` or checkpoint load); draws in between
+    follow eq. 25 of the priorities as of the last refresh. Forgetting (eq. 26), new writes
+    and the all-forgotten rule are always exact.
 
     Args:
         max_capacity: number of storage slots (the storage's ``max_size``), at most ``2**24``.
@@ -104,6 +118,8 @@ class RewardTDPrioritizedSampler(Sampler):
         reward_key: nested key of the reward in the stored data, e.g. ``"reward"``,
             ``("next", "reward")``, ``("next", "attack", "reward")``, or a list of such keys.
         when_all_forgotten: ``"reset"`` or ``"raise"`` (see above).
+        refresh_every: apply TD updates every this many :meth:`update_priority` calls
+            (see Staleness; ``1`` = exact).
         device: device of the sampler's tensors (default CPU; use the storage's device).
         fold_every: speed knob of the rank engine; results do not depend on it.
 
@@ -120,7 +136,7 @@ class RewardTDPrioritizedSampler(Sampler):
         >>> sorted(info)
         ['index', 'priority_weight']
         >>> rb.update_priority(info["index"], torch.rand(8))  # |δ| of the sampled items
-        >>> sampler.probabilities().sum().item()
+        >>> round(sampler.probabilities().sum().item(), 6)
         1.0
     """
 
@@ -137,8 +153,9 @@ class RewardTDPrioritizedSampler(Sampler):
         beta: float | None = None,
         reward_key: NestedKey | Sequence[NestedKey] = "reward",
         when_all_forgotten: Literal["reset", "raise"] = "reset",
+        refresh_every: int = 1,
         device: torch.device | str | None = None,
-        fold_every: int = 4,
+        fold_every: int = 2,
     ) -> None:
         if isinstance(max_capacity, bool) or not isinstance(max_capacity, numbers.Integral):
             raise ConfigError(f"max_capacity={max_capacity!r} must be an int")
@@ -146,29 +163,51 @@ class RewardTDPrioritizedSampler(Sampler):
         rho, eta, eps, psi = (_check_real(n, v) for n, v in (("rho", rho), ("eta", eta), ("eps", eps), ("psi", psi)))
         check_range("rho", rho, 0.0, 1.0)
         check_range("eta", eta, 0.0)
+        if math.isinf(eta):
+            raise ConfigError(f"eta={eta!r} must be finite")
         check_range("eps", eps, 0.0, low_open=True)
+        if math.isinf(eps):
+            raise ConfigError(f"eps={eps!r} must be finite")
         check_range("psi", psi, 0.0)
         if beta is not None:
             beta = _check_real("beta", beta)
             check_range("beta", beta, 0.0)
         check_choice("when_all_forgotten", when_all_forgotten, ("reset", "raise"))
-        if isinstance(fold_every, bool) or not isinstance(fold_every, int):
-            raise ConfigError(f"fold_every={fold_every!r} must be an int")
-        check_range("fold_every", fold_every, 1)
+        for name, value in (("refresh_every", refresh_every), ("fold_every", fold_every)):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"{name}={value!r} must be an int")
+            check_range(name, value, 1)
         self._max_capacity = int(max_capacity)
         self.rho, self.eta, self.eps, self.psi, self.beta = rho, eta, eps, psi, beta
         self.reward_keys = _as_key_list(reward_key)
         self.when_all_forgotten = when_all_forgotten
+        self.refresh_every = refresh_every
         self.device = torch.device(device) if device is not None else torch.device("cpu")
-        self._td = IncrementalRanks(self._max_capacity, self.device, fold_every)
-        self._reward = IncrementalRanks(self._max_capacity, self.device, fold_every)
-        self._count = torch.zeros(self._max_capacity, dtype=torch.int32, device=self.device)
+        cap, dev = self._max_capacity, self.device
+        self._scratch = torch.empty(cap + 2, dtype=torch.int32, device=dev)  # shared rank-map memory
+        self._td = IncrementalRanks(cap, dev, fold_every, self._scratch)
+        self._reward = IncrementalRanks(cap, dev, fold_every, self._scratch)
+        self._count = torch.zeros(cap, dtype=torch.int32, device=dev)
         # ρ·rank_r for sampleable slots, -inf otherwise: rank_C = -inf gives P_C = 0 and lets
         # max(rank_C) find the least likely sampleable item for the importance weights.
-        self._base = torch.full((self._max_capacity,), -math.inf, device=self.device)
-        self._stamp = torch.zeros(self._max_capacity, dtype=torch.int64, device=self.device)
+        self._base = torch.full((cap,), -math.inf, device=dev)
+        self._stamp = torch.zeros(cap, dtype=torch.int64, device=dev)
         self._next_stamp = 0
-        self._pending: list[torch.Tensor] = []
+        self._pending: list[torch.Tensor] = []  # slots written since the last flush
+        self._pending_td: list[tuple[torch.Tensor, torch.Tensor]] = []  # (slots, P_T) not applied
+        self._td_calls = 0  # update_priority calls since the last refresh
+        # The cached distribution: P_C·[m ≤ ψ] per slot, padded to whole blocks, block sums
+        # (float64) and their CDF. Drawing = pick a block by its CDF, then an item in the block.
+        n_blocks = -(-cap // _BLOCK)
+        self._p = torch.zeros(n_blocks * _BLOCK, dtype=torch.float32, device=dev)
+        self._block_sum = torch.zeros(n_blocks, dtype=torch.float64, device=dev)
+        self._block_cdf = torch.zeros(0, dtype=torch.float64, device=dev)
+        self._block_start = torch.zeros(0, dtype=torch.float64, device=dev)
+        self._total = 0.0
+        self._last_block = 0
+        self._rank_c_max = math.inf
+        self._dist_valid = False
+        self._one = torch.ones(1, dtype=torch.int32, device=dev)
 
     # -- TorchRL Sampler API -------------------------------------------------------------------
     @property
@@ -178,6 +217,7 @@ class RewardTDPrioritizedSampler(Sampler):
     @property
     def default_priority(self) -> float:
         """The ``|δ|`` a newly written item gets: the current maximum, or 1 when empty."""
+        self._apply_td()
         top = self._td.max_value()
         return 1.0 if top is None else top - self.eps
 
@@ -202,10 +242,11 @@ class RewardTDPrioritizedSampler(Sampler):
         self._flush(storage)
         if self._td.n == 0:
             raise RuntimeError("Cannot sample from an empty storage.")
-        hi = self._td.hi
-        rank_c, _, cdf = self._combined(hi)
-        total = cdf[-1]
-        if total <= 0:  # every stored item is forgotten
+        if self._td_calls >= self.refresh_every:
+            self._apply_td()
+        if not self._dist_valid:
+            self._refresh_distribution()
+        if self._total <= 0:  # every stored item is forgotten
             if self.when_all_forgotten == "raise":
                 raise RuntimeError(
                     f"all {self._td.n} stored items are forgotten (sampled more than psi={self.psi:g} "
@@ -213,21 +254,18 @@ class RewardTDPrioritizedSampler(Sampler):
                 )
             self._count.zero_()
             self._rebuild_base()
-            rank_c, _, cdf = self._combined(hi)
-            total = cdf[-1]
-        mass = torch.rand(batch_size, generator=self._rng, dtype=torch.float64, device=self.device) * total
-        index = torch.searchsorted(cdf, mass, right=True)
-        # u·total may round up to total: clamp to the last slot with positive mass, never past it.
-        last = torch.searchsorted(cdf, total.reshape(1), right=False)
-        index = torch.minimum(index, last)
+            self._refresh_distribution()
+        index = self._draw(batch_size)
         info: dict[str, torch.Tensor] = {}
         if self.beta is not None:
-            sampled_rank = rank_c[index]
-            # (p_i / p_min)^-β with p ∝ rank_C^-η: ((rank_C(i) / max rank_C))^(η·β).
-            info["priority_weight"] = (sampled_rank / rank_c.max()).pow(self.eta * self.beta)
-        self._count.index_add_(0, index, torch.ones_like(index, dtype=torch.int32))
-        counts = self._count[index]
-        self._base[index] = torch.where(counts > self.psi, -math.inf, self._base[index])
+            # (p_i / p_min)^-β with p ∝ rank_C^-η: (rank_C(i) / max rank_C)^(η·β).
+            rank_c = torch.add(self._base[index], self._td.rank[index], alpha=1.0 - self.rho)
+            info["priority_weight"] = (rank_c / self._rank_c_max).pow_(self.eta * self.beta)
+        self._count.index_add_(0, index, self._one.expand(index.numel()))
+        if math.isfinite(self.psi):
+            newly_forgotten = self._count[index] > self.psi
+            if bool(newly_forgotten.any()):
+                self._forget(index[newly_forgotten].unique())
         return index, info
 
     @torch.no_grad()
@@ -259,51 +297,73 @@ class RewardTDPrioritizedSampler(Sampler):
             self._flush(storage)
         if isinstance(index, tuple):
             raise ValueError("RewardTDPrioritizedSampler supports 1-D storages only (got a tuple index)")
-        index = torch.as_tensor(index, device=self.device).long()
+        index = torch.as_tensor(index, device=self.device)
+        if index.dtype.is_floating_point or index.dtype == torch.bool:
+            raise TypeError(f"index must hold integer slot indices, got dtype {index.dtype}")
+        index = index.long()
         if index.ndim > 1:
             raise ValueError(f"index must be 1-D slot indices, got shape {tuple(index.shape)}")
         index = index.reshape(-1)
         priority = torch.as_tensor(priority, device=self.device).detach().to(torch.float32)
-        if priority.numel() == 1:
-            priority = priority.reshape(1).expand(index.numel())
+        if priority.numel() == 1 and index.numel() != 1 or priority.ndim == 0:
+            priority = priority.reshape(1).abs().expand(index.numel())
         else:
-            if priority.shape[0] != index.numel() or priority.numel() % index.numel():
+            if priority.shape[0] != index.numel():
                 raise ValueError(
                     f"priority of shape {tuple(priority.shape)} does not match {index.numel()} indices"
                 )
-            priority = priority.reshape(index.numel(), -1).abs().mean(1)
-        keep = index >= 0
-        if not bool(keep.all()):
-            index, priority = index[keep], priority[keep]
+            priority = priority.abs() if priority.ndim == 1 else priority.reshape(index.numel(), -1).abs().mean(1)
         if index.numel() == 0:
             return
-        if bool((index >= self._max_capacity).any()) or not bool(self._td.occupied[index].all()):
-            raise IndexError(f"update_priority: some of the slots {index.tolist()[:8]}... hold no data")
-        if not bool(torch.isfinite(priority).all()):
-            raise ValueError("update_priority: priority contains NaN or inf")
-        slots, last = _unique_last(index)
-        self._td.replace(slots, priority[last].abs() + self.eps)
+        if not bool(((index >= 0) & (index < self._max_capacity)).all()):
+            keep = index >= 0  # -1 marks "do not update" (TorchRL's MaxValueWriter convention)
+            index, priority = index[keep], priority[keep]
+            if index.numel() == 0:
+                return
+            if bool((index >= self._max_capacity).any()):
+                raise IndexError(
+                    f"update_priority: slot {int(index.max())} is out of range [0, {self._max_capacity})"
+                )
+        if not bool(self._td.occupied.index_select(0, index).all() & torch.isfinite(priority).all()):
+            if not bool(torch.isfinite(priority).all()):
+                raise ValueError("update_priority: priority contains NaN or inf")
+            empty = index[~self._td.occupied[index]]
+            raise IndexError(f"update_priority: slots {empty.tolist()[:8]} hold no data")
+        self._pending_td.append((index, priority + self.eps))
+        self._td_calls += 1
+
+    def refresh(self) -> None:
+        """Apply every pending TD update now (the next draw is exact eq. 25–26)."""
+        self._apply_td()
 
     # -- introspection -------------------------------------------------------------------------
     @torch.no_grad()
     def probabilities(self, storage: Storage | None = None) -> torch.Tensor:
-        """Sampling probabilities ``p'_i`` (eq. 25–26) of slots ``0..n-1``, float64.
+        """Sampling probabilities ``p'_i`` (eq. 25–26) the next :meth:`sample` uses, slots ``0..hi-1``.
 
         Args:
             storage: pass it to fold in items written since the last sample/update.
+
+        Returns:
+            float64 tensor summing to 1 (all zeros if every item is forgotten).
         """
         if storage is not None:
             self._flush(storage)
+        if self._td_calls >= self.refresh_every:
+            self._apply_td()
         hi = self._td.hi
         if hi == 0:
             return torch.zeros(0, dtype=torch.float64, device=self.device)
-        _, p, cdf = self._combined(hi)
-        total = cdf[-1]
-        p = p.to(torch.float64).clamp_min_(0.0)  # -0.0 -> 0.0
-        return p / total if total > 0 else p
+        if not self._dist_valid:
+            self._refresh_distribution()
+        p = self._p[:hi].to(torch.float64).clamp_min_(0.0)  # -0.0 -> 0.0
+        return p / self._total if self._total > 0 else p
 
     def ranks(self) -> dict[str, torch.Tensor]:
-        """Current ``rank_T``, ``rank_r`` (int32) and sample counts ``m`` of slots ``0..n-1``."""
+        """Current ``rank_T``, ``rank_r`` (int32) and sample counts ``m`` of slots ``0..hi-1``.
+
+        Pending (not yet applied, see ``refresh_every``) TD updates are not included.
+        """
         hi = self._td.hi
         return {
             "rank_td": self._td.rank[:hi].clone(),
@@ -312,7 +372,7 @@ class RewardTDPrioritizedSampler(Sampler):
         }
 
     def priorities(self) -> dict[str, torch.Tensor]:
-        """Stored ``P_T = |δ|+ε`` and ``P_r = r+ε`` (float32) of slots ``0..n-1``."""
+        """Stored ``P_T = |δ|+ε`` and ``P_r = r+ε`` (float32) of slots ``0..hi-1`` (applied ones)."""
         hi = self._td.hi
         return {"td": self._td.values[:hi].clone(), "reward": self._reward.values[:hi].clone()}
 
@@ -321,18 +381,21 @@ class RewardTDPrioritizedSampler(Sampler):
         """The ``k`` slots with the lowest sampling priority ``p'``, lowest first.
 
         Forgotten items (``p' = 0``) come first; ties are broken oldest-written first (FIFO).
-        Used by :class:`~uavswarm.replay.ForgettingWriter`.
+        Pending TD updates are applied first. Used by :class:`~uavswarm.replay.ForgettingWriter`.
         """
         if storage is not None:
             self._flush(storage)
+        self._apply_td()
         n, hi = self._td.n, self._td.hi
         if not 0 <= k <= n:
             raise ValueError(f"cannot evict k={k} of {n} stored items")
         if k == 0:
             return torch.zeros(0, dtype=torch.long, device=self.device)
-        _, p, _ = self._combined(hi)
-        p = p.clamp_min(0.0)
-        p = torch.where(self._td.occupied[:hi], p, math.inf)  # empty slots are never victims
+        if not self._dist_valid:
+            self._refresh_distribution()
+        p = self._p[:hi].clamp_min(0.0)
+        if n < hi:
+            p = torch.where(self._td.occupied[:hi], p, math.inf)  # empty slots are never victims
         order = self._stamp[:hi]
         # Lexicographic (p ascending, stamp ascending) over n items without a full sort: take
         # everything strictly below the k-th smallest p, then the oldest among the ties.
@@ -342,28 +405,95 @@ class RewardTDPrioritizedSampler(Sampler):
         oldest = tied[order[tied].argsort()[: k - below.numel()]]
         victims = torch.cat([below, oldest])
         # Lowest priority first, FIFO among equals.
-        key_order = torch.argsort(order[victims])
-        victims = victims[key_order]
+        victims = victims[torch.argsort(order[victims])]
         return victims[torch.argsort(p[victims], stable=True)]
 
     def nbytes_per_slot(self) -> float:
         """Bytes of sampler state per storage slot (excluding transient per-call buffers)."""
         total = self._td.nbytes() + self._reward.nbytes()
-        for t in (self._count, self._base, self._stamp):
+        for t in (self._scratch, self._count, self._base, self._stamp, self._p, self._block_sum, self._block_cdf):
             total += t.numel() * t.element_size()
         return total / self._max_capacity
 
     # -- internals -------------------------------------------------------------------------------
-    def _combined(self, hi: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``rank_C`` (eq. 23; -inf where not sampleable), ``P_C·[m ≤ ψ]`` and its float64 CDF."""
-        rank_c = torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho)
-        if self.eta == 0.0:
-            p = torch.isfinite(rank_c).to(torch.float32)
-        elif self.eta == 1.0:
-            p = rank_c.reciprocal()  # -0.0 for -inf: zero mass
+    def _apply_td(self) -> None:
+        """Fold the pending TD updates into the ranks (last value wins for repeated slots)."""
+        self._td_calls = 0
+        if not self._pending_td:
+            return
+        if len(self._pending_td) == 1:
+            index, value = self._pending_td[0]
         else:
-            p = rank_c.pow(-self.eta)
-        return rank_c, p, p.cumsum(0, dtype=torch.float64)
+            index = torch.cat([i for i, _ in self._pending_td])
+            value = torch.cat([v for _, v in self._pending_td])
+        self._pending_td = []
+        slots, last = _unique_last(index)
+        self._td.replace(slots, value[last])
+        self._dist_valid = False
+
+    def _refresh_distribution(self) -> None:
+        """Recompute ``P_C·[m ≤ ψ]`` of every slot (eq. 23–26), the block sums and their CDF."""
+        hi = self._td.hi
+        n_blocks = -(-hi // _BLOCK)
+        p = self._p[:hi]
+        torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho, out=p)  # rank_C or -inf
+        if self.beta is not None:
+            self._rank_c_max = float(p.max())
+        if self.eta == 1.0:
+            p.reciprocal_()  # -0.0 for -inf: zero mass
+        elif self.eta == 0.0:
+            p.copy_(p > -math.inf)
+        else:
+            p.abs_().pow_(-self.eta)  # |-inf|^-η = 0
+        self._p[hi : n_blocks * _BLOCK].zero_()
+        blocks = self._p[: n_blocks * _BLOCK].view(n_blocks, _BLOCK)
+        torch.sum(blocks, 1, dtype=torch.float64, out=self._block_sum[:n_blocks])
+        self._update_cdf(n_blocks)
+        self._dist_valid = True
+
+    def _update_cdf(self, n_blocks: int) -> None:
+        cdf = self._block_sum[:n_blocks].cumsum(0)
+        self._block_cdf = cdf
+        # Mass before each block (a leading 0, then the CDF): the draw reads it with one gather.
+        self._block_start = torch.cat([cdf.new_zeros(1), cdf[:-1]])
+        self._total = float(cdf[-1]) if n_blocks else 0.0
+        # The last block with positive mass: u·total may round up to total.
+        self._last_block = int(torch.searchsorted(cdf, cdf[-1:], right=False)) if n_blocks else 0
+
+    def _draw(self, batch_size: int) -> torch.Tensor:
+        """``batch_size`` i.i.d. slots from the cached distribution (exact inverse CDF)."""
+        n_blocks = self._block_cdf.numel()
+        rng = self._rng
+        if rng is not None and rng.device != self.device:
+            u = torch.rand(batch_size, generator=rng, dtype=torch.float64, device=rng.device).to(self.device)
+        else:
+            u = torch.rand(batch_size, generator=rng, dtype=torch.float64, device=self.device)
+        u.mul_(self._total)
+        cdf = self._block_cdf
+        block = torch.searchsorted(cdf, u, right=True).clamp_(max=self._last_block)
+        u.sub_(self._block_start.index_select(0, block))  # mass left inside the block
+        rows = self._p[: n_blocks * _BLOCK].view(n_blocks, _BLOCK).index_select(0, block)
+        within = (rows.cumsum(1, dtype=torch.float64) <= u.unsqueeze(1)).sum(1)
+        over = within >= _BLOCK  # only when rounding put the residual past the block's last item
+        if bool(over.any()):
+            positive = (rows[over] > 0).to(torch.int8)
+            within[over] = _BLOCK - 1 - positive.flip(1).argmax(1)
+        return block * _BLOCK + within
+
+    def _forget(self, slots: torch.Tensor) -> None:
+        """Give ``slots`` (unique, just past ψ) probability 0 in the cached distribution."""
+        if self.beta is not None:
+            rank_c = torch.add(self._base[slots], self._td.rank[slots], alpha=1.0 - self.rho)
+        self._base[slots] = -math.inf
+        self._p[slots] = 0.0
+        n_blocks = self._block_cdf.numel()
+        blocks = torch.unique(slots // _BLOCK)
+        rows = self._p[: n_blocks * _BLOCK].view(n_blocks, _BLOCK).index_select(0, blocks)
+        self._block_sum[blocks] = rows.sum(1, dtype=torch.float64)
+        self._update_cdf(n_blocks)
+        if self.beta is not None and bool((rank_c >= self._rank_c_max).any()):
+            hi = self._td.hi
+            self._rank_c_max = float(torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho).max())
 
     def _live_mask(self) -> torch.Tensor:
         hi = self._td.hi
@@ -373,6 +503,7 @@ class RewardTDPrioritizedSampler(Sampler):
         hi = self._td.hi
         base = self._reward.rank[:hi].to(torch.float32).mul_(self.rho)
         self._base[:hi] = torch.where(self._live_mask(), base, -math.inf)
+        self._dist_valid = False
 
     def _mark_written(self, index: int | torch.Tensor) -> None:
         if isinstance(index, tuple):
@@ -387,17 +518,19 @@ class RewardTDPrioritizedSampler(Sampler):
             return
         if storage is None:
             raise RuntimeError("newly written items are pending: pass the storage to read their rewards")
+        self._apply_td()  # TD updates issued before these writes come first
         written = torch.cat(self._pending)
-        self._pending = []
         if bool((written >= self._max_capacity).any()) or bool((written < 0).any()):
+            self._pending = []
             raise IndexError(
                 f"written slot out of range [0, {self._max_capacity}): max_capacity must match the storage"
             )
+        slots, last = _unique_last(written)
+        reward = self._read_rewards(storage, slots)
+        self._pending = []
         stamps = torch.arange(written.numel(), device=self.device) + self._next_stamp
         self._next_stamp += written.numel()
-        slots, last = _unique_last(written)
         self._stamp[slots] = stamps[last]
-        reward = self._read_rewards(storage, slots)
         top = self._td.max_value()
         td_new = torch.full_like(reward, (1.0 + self.eps) if top is None else top)
         self._td.replace(slots, td_new)
@@ -431,11 +564,20 @@ class RewardTDPrioritizedSampler(Sampler):
         self._stamp.zero_()
         self._next_stamp = 0
         self._pending = []
+        self._pending_td = []
+        self._td_calls = 0
+        self._dist_valid = False
 
     # -- checkpoints -----------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue exactly (ranks are recomputed from the values)."""
+        """Everything needed to continue exactly (ranks and the distribution are recomputed)."""
         pending = torch.cat(self._pending) if self._pending else torch.zeros(0, dtype=torch.long)
+        if self._pending_td:
+            pending_td_index = torch.cat([i for i, _ in self._pending_td])
+            pending_td_value = torch.cat([v for _, v in self._pending_td])
+        else:
+            pending_td_index = torch.zeros(0, dtype=torch.long)
+            pending_td_value = torch.zeros(0, dtype=torch.float32)
         return {
             "max_capacity": self._max_capacity,
             "rho": self.rho,
@@ -444,6 +586,7 @@ class RewardTDPrioritizedSampler(Sampler):
             "psi": self.psi,
             "beta": self.beta,
             "when_all_forgotten": self.when_all_forgotten,
+            "refresh_every": self.refresh_every,
             "td_priority": self._td.values.cpu().clone(),
             "reward_priority": self._reward.values.cpu().clone(),
             "occupied": self._td.occupied.cpu().clone(),
@@ -451,6 +594,9 @@ class RewardTDPrioritizedSampler(Sampler):
             "stamp": self._stamp.cpu().clone(),
             "next_stamp": self._next_stamp,
             "pending": pending.cpu().clone(),
+            "pending_td_index": pending_td_index.cpu().clone(),
+            "pending_td_value": pending_td_value.cpu().clone(),
+            "td_calls": self._td_calls,
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -461,6 +607,7 @@ class RewardTDPrioritizedSampler(Sampler):
         self.rho, self.eta, self.eps = state_dict["rho"], state_dict["eta"], state_dict["eps"]
         self.psi, self.beta = state_dict["psi"], state_dict["beta"]
         self.when_all_forgotten = state_dict["when_all_forgotten"]
+        self.refresh_every = state_dict.get("refresh_every", 1)
         occupied = state_dict["occupied"].to(self.device)
         self._td.reset_from_values(state_dict["td_priority"], occupied)
         self._reward.reset_from_values(state_dict["reward_priority"], occupied)
@@ -469,6 +616,10 @@ class RewardTDPrioritizedSampler(Sampler):
         self._next_stamp = int(state_dict["next_stamp"])
         pending = state_dict["pending"].to(self.device)
         self._pending = [pending] if pending.numel() else []
+        td_index = state_dict.get("pending_td_index", torch.zeros(0, dtype=torch.long)).to(self.device)
+        td_value = state_dict.get("pending_td_value", torch.zeros(0)).to(self.device)
+        self._pending_td = [(td_index, td_value)] if td_index.numel() else []
+        self._td_calls = int(state_dict.get("td_calls", 0))
         self._rebuild_base()
 
     def dumps(self, path: str | Path) -> None:
@@ -483,7 +634,8 @@ class RewardTDPrioritizedSampler(Sampler):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(max_capacity={self._max_capacity}, rho={self.rho}, eta={self.eta}, "
-            f"eps={self.eps}, psi={self.psi}, beta={self.beta}, reward_key={self.reward_keys})"
+            f"eps={self.eps}, psi={self.psi}, beta={self.beta}, reward_key={self.reward_keys}, "
+            f"refresh_every={self.refresh_every})"
         )
 
 

@@ -35,6 +35,7 @@ class ForgettingWriter(RoundRobinWriter):
 
     Keyword Args:
         compilable: as for ``RoundRobinWriter``.
+        track_generations: as for ``RoundRobinWriter`` (stamp each slot on every write).
 
     A batch larger than the capacity keeps its last ``capacity`` items (as round-robin
     writing does). Slots are written in this order: free slots first (ascending), then the
@@ -53,8 +54,8 @@ class ForgettingWriter(RoundRobinWriter):
         tensor([1])
     """
 
-    def __init__(self, sampler: Any = None, *, compilable: bool = False) -> None:
-        super().__init__(compilable=compilable)
+    def __init__(self, sampler: Any = None, *, compilable: bool = False, track_generations: bool = False) -> None:
+        super().__init__(compilable=compilable, track_generations=track_generations)
         self._sampler = None
         if sampler is not None:
             self.bind(sampler)
@@ -94,6 +95,7 @@ class ForgettingWriter(RoundRobinWriter):
         index = int(self._slots_for(1)[0])
         self._write_count += 1
         self._storage.set(index, data)
+        self._bump_generation(index, data)
         self._cursor = len(self._storage) % self._storage.max_size
         self._mark_update_entities(index)
         return index
@@ -115,6 +117,7 @@ class ForgettingWriter(RoundRobinWriter):
             index = index.to(device)
         self._write_count += batch_size
         self._storage.set(index, data)
+        self._bump_generation(index, data)
         self._cursor = len(self._storage) % capacity
         self._mark_update_entities(index)
         return index
