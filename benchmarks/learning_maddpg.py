@@ -1,0 +1,106 @@
+"""Learning benchmark: success rate on a scenario against wall-clock minutes of MADDPG training.
+
+Trains the default recipe (``recipes/maddpg_rper_forget.toml``: Table 3 MADDPG with
+Reward-TD prioritized replay and forgetting) and, every ``--eval-every`` minutes of training
+time, evaluates the deterministic policy (no exploration noise) for ``--battles`` battles.
+The random and scripted baselines are measured in the same run, on the same scenario, seed
+and battle count, so the numbers are comparable on a shared machine. Evaluation time is not
+counted as training time.
+
+Prints (and writes with ``--out``) a Markdown table: minutes, frames, gradient updates,
+success rate, team episode reward, ruin number.
+
+Run::
+
+    OMP_NUM_THREADS=1 python benchmarks/learning_maddpg.py --minutes 30 --out runs/learning_maddpg.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from uavswarm.maddpg.config import load_recipe
+from uavswarm.maddpg.evaluation import evaluate, random_policy, scripted_policy_module
+from uavswarm.maddpg.trainer import MADDPGTrainer
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--recipe", default=str(ROOT / "recipes" / "maddpg_rper_forget.toml"), help="MADDPG recipe TOML")
+    p.add_argument("--scenario", default="train-1", help="training and evaluation scenario (default train-1)")
+    p.add_argument("--minutes", type=float, default=30.0, help="training wall-clock budget in minutes (default 30)")
+    p.add_argument("--eval-every", type=float, default=3.0, help="minutes of training between evaluations (default 3)")
+    p.add_argument("--battles", type=int, default=128, help="battles per evaluation (default 128)")
+    p.add_argument("--seed", type=int, default=0, help="training seed (evaluation uses seed 12345)")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
+    p.add_argument("--out", default=None, help="also write the Markdown table to this file")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    recipe = load_recipe(args.recipe)
+    recipe = recipe.replace(train=recipe.train.replace(scenario=args.scenario, seed=args.seed, eval_every=0,
+                                                        checkpoint_every=0, progress_bar=False))
+    eval_seed = 12345
+    lines = [
+        f"# MADDPG learning on {args.scenario} (recipe `{Path(args.recipe).name}`, seed {args.seed})",
+        "",
+        f"Evaluation: {args.battles} noise-free battles, seed {eval_seed}; torch threads {args.threads}; "
+        "shared 2-core CPU.",
+        "",
+    ]
+    base = {}
+    for name, factory in (("random", random_policy), ("scripted", scripted_policy_module)):
+        base[name] = evaluate(factory, args.scenario, num_battles=args.battles, seed=eval_seed)
+        print(f"{name:9s} baseline: success {base[name].success_rate}  reward {base[name].reward}", flush=True)
+    lines += [
+        "| policy | success rate % | episode reward | ruin number |",
+        "|---|---|---|---|",
+        f"| random | {base['random'].success_rate} | {base['random'].reward} | {base['random'].ruin_number} |",
+        f"| scripted | {base['scripted'].success_rate} | {base['scripted'].reward} | {base['scripted'].ruin_number} |",
+        "",
+        "| train minutes | frames | updates | battles | success rate % | episode reward | ruin number |",
+        "|---|---|---|---|---|---|---|",
+    ]
+
+    trainer = MADDPGTrainer(recipe)
+    fpb = recipe.train.frames_per_batch
+
+    def row(train_s: float) -> str:
+        res = evaluate(trainer.policy, args.scenario, num_battles=args.battles, seed=eval_seed)
+        line = (
+            f"| {train_s / 60:.1f} | {trainer.frames} | {trainer.learner.num_updates} | {trainer.episodes} | "
+            f"{res.success_rate} | {res.reward} | {res.ruin_number} |"
+        )
+        print(line, flush=True)
+        return line
+
+    lines.append(row(0.0))
+    train_s, next_eval = 0.0, args.eval_every * 60
+    budget = args.minutes * 60
+    while train_s < budget:
+        t0 = time.perf_counter()
+        trainer.train(frames=fpb, progress=False)
+        train_s += time.perf_counter() - t0
+        if train_s >= next_eval or train_s >= budget:
+            lines.append(row(train_s))
+            next_eval += args.eval_every * 60
+    lines += ["", f"Command: `OMP_NUM_THREADS={args.threads} python benchmarks/learning_maddpg.py "
+                  f"--minutes {args.minutes:g} --eval-every {args.eval_every:g} --battles {args.battles} "
+                  f"--scenario {args.scenario} --seed {args.seed}`"]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

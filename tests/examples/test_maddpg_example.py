@@ -1,0 +1,78 @@
+"""examples/maddpg.py: --help documents every option; a tiny run trains, evaluates, films a
+battle and resumes; a bad recipe is a one-line error before any work."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLE = ROOT / "examples" / "maddpg.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("maddpg_example", EXAMPLE)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _run(*args, timeout=120):
+    return subprocess.run([sys.executable, str(EXAMPLE), *args], capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"}, cwd=ROOT)
+
+
+def test_help_explains_every_option():
+    proc = _run("--help")
+    assert proc.returncode == 0
+    for opt in ("--recipe", "--scenario", "--frames", "--seed", "--device", "--logger", "--output-dir", "--resume",
+                "--eval-battles", "--no-gif", "--gif-steps"):
+        assert opt in proc.stdout
+    parser = _load().build_parser()
+    for action in parser._actions:
+        assert action.help, f"option {action.option_strings} has no help text"
+
+
+def test_bad_recipe_value_is_a_one_line_error(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[maddpg]\ntau = 3.0\n")
+    proc = _run("--recipe", str(bad), "--output-dir", str(tmp_path / "run"))
+    assert proc.returncode == 2
+    assert "bad.maddpg: tau=3.0 is out of range" in proc.stderr
+    assert not (tmp_path / "run").exists()  # nothing was started
+
+
+
+def test_bad_override_is_rejected_before_training(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        _load().main(["--recipe", str(ROOT / "recipes" / "maddpg_smoke.toml"), "--scenario", "train-7",
+                      "--output-dir", str(tmp_path / "run")])
+    assert exit_.value.code == 2
+    assert "scenario='train-7' is not one of" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_tiny_run_trains_evaluates_films_and_resumes(tmp_path, capsys):
+    """Smoke recipe at 256 frames, then --resume to 512: the second run starts at frame 256."""
+    example = _load()
+    out = tmp_path / "run"
+    common = ["--recipe", str(ROOT / "recipes" / "maddpg_smoke.toml"), "--output-dir", str(out),
+              "--eval-battles", "4", "--no-progress", "--no-baselines"]
+    assert example.main([*common, "--frames", "256", "--gif-steps", "3"]) == 0
+    text = capsys.readouterr().out
+    assert "| train-1 MADDPG |" in text and "| test-1 MADDPG |" in text
+    assert (out / "battle.gif").stat().st_size > 0
+    assert (out / "eval.md").read_text().startswith("# maddpg_smoke: Table 4 metrics after 256 frames")
+    assert (out / "scalars" / "loss" / "loss_value.csv").is_file()
+    with pytest.raises(SystemExit):  # refusing to overwrite a run without --resume
+        example.main([*common, "--frames", "512", "--no-gif"])
+    capsys.readouterr()
+    assert example.main([*common, "--frames", "512", "--no-gif", "--resume"]) == 0
+    text = capsys.readouterr().out
+    assert "resuming at frame 256 of 512" in text
+    assert "after 512 frames" in (out / "eval.md").read_text()
