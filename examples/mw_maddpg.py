@@ -77,18 +77,19 @@ PAPER_FIG67 = {
     "success_rate": {"test-1": {"mw-maddpg": 77.71}, "test-2": {"mw-maddpg": 72.21}},
 }
 
-#: Frame budgets. ``task_envs`` battles per task, each support/query collection one battle per
-#: env (150 steps); ``pretrain_frames=None`` gives MADDPG the meta methods' frame count.
+#: Frame budgets. ``task_envs`` battles per task, each support/query collection ``task_steps``
+#: steps of them (150: one whole battle per env); ``max_steps`` shortens every battle (the
+#: ``test`` budget only). MADDPG gets the meta methods' frame count unless --pretrain-frames.
 BUDGETS: dict[str, dict[str, Any] | None] = {
     "test": dict(iterations=1, meta_steps=1, task_envs=2, task_steps=10, batch_size=16,
                  adapt_frames=64, test_envs=4, frames_per_batch=32, warmup=32, eval_every=1,
-                 eval_battles=2, updates_per_batch=2, hidden=[16, 16, 16], pretrain_frames=None),
+                 eval_battles=2, updates_per_batch=2, hidden=[16, 16, 16], max_steps=20),
     "small": dict(iterations=6, meta_steps=4, task_envs=8, task_steps=150, batch_size=256,
                   adapt_frames=4096, test_envs=16, frames_per_batch=512, warmup=512, eval_every=4,
-                  eval_battles=32, updates_per_batch=16, hidden=None, pretrain_frames=None),
+                  eval_battles=32, updates_per_batch=16, hidden=None, max_steps=None),
     "medium": dict(iterations=40, meta_steps=8, task_envs=16, task_steps=150, batch_size=256,
                    adapt_frames=32768, test_envs=32, frames_per_batch=1024, warmup=1024, eval_every=8,
-                   eval_battles=64, updates_per_batch=32, hidden=None, pretrain_frames=None),
+                   eval_battles=64, updates_per_batch=32, hidden=None, max_steps=None),
     "recipe": None,
 }
 
@@ -121,6 +122,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--pretrain-frames", type=int, default=None,
                    help="MADDPG training frames on train-1+train-2 (default: the frames MW-MADDPG's "
                    "meta-training collects)")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="battle length of every env (default: the budget's; the scenarios' 150 steps "
+                   "except for --budget test)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds to run (mean ± std over them)")
     p.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:N")
     p.add_argument("--threads", type=int, default=1,
@@ -141,6 +145,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--adapt-frames={args.adapt_frames} must be >= 0")
     if args.pretrain_frames is not None and args.pretrain_frames < 1:
         p.error(f"--pretrain-frames={args.pretrain_frames} must be >= 1")
+    if args.max_steps is not None and args.max_steps < 1:
+        p.error(f"--max-steps={args.max_steps} must be >= 1")
     if args.threads < 1:
         p.error(f"--threads={args.threads} must be >= 1")
     if len(set(args.seeds)) != len(args.seeds):
@@ -174,7 +180,13 @@ def scaled_meta_recipe(recipe: MetaRecipeConfig, args: argparse.Namespace, seed:
         test = test.replace(frames=args.adapt_frames)
     train = train.replace(seed=seed, device=args.device, progress_bar=not args.no_progress,
                           checkpoint_every=max(1, train.iterations // 4) if train.iterations else 1)
-    return recipe.replace(tasks=tasks, meta_train=train, meta_test=test, network=network, maddpg=maddpg)
+    max_steps = recipe.max_steps
+    if budget is not None and budget["max_steps"] is not None:
+        max_steps = budget["max_steps"]
+    if args.max_steps is not None:
+        max_steps = args.max_steps
+    return recipe.replace(tasks=tasks, meta_train=train, meta_test=test, network=network, maddpg=maddpg,
+                          max_steps=max_steps)
 
 
 def scaled_maddpg_recipe(recipe: RecipeConfig, meta: MetaRecipeConfig, args: argparse.Namespace) -> RecipeConfig:
@@ -228,7 +240,7 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
         recipe = recipes["maddpg"](seed)
         frames = args.pretrain_frames or meta_training_frames(mw_recipe)
         xi, _ = pretrain_maddpg(recipe, TRAIN_SCENARIOS, frames=frames, seed=seed, device=args.device,
-                                logger=logger, progress=progress)
+                                logger=logger, max_steps=mw_recipe.max_steps, progress=progress)
         info["pretrain_frames"] = frames
     else:
         recipe = recipes[method](seed)
@@ -246,10 +258,12 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
     t1 = time.perf_counter()
     info["train_eval"] = {}
     for scenario in TRAIN_SCENARIOS:
-        info["train_eval"][scenario] = _evaluate_xi(xi, recipe, shared_test, scenario, args.device).as_dict()
+        info["train_eval"][scenario] = _evaluate_xi(xi, recipe, shared_test, scenario, args.device,
+                                                    mw_recipe.max_steps).as_dict()
     info["test"] = {}
     for scenario in TEST_SCENARIOS:
-        res = meta_test(xi, recipe, scenario, seed=seed, device=args.device, test=shared_test, progress=progress)
+        res = meta_test(xi, recipe, scenario, seed=seed, device=args.device, test=shared_test,
+                        max_steps=mw_recipe.max_steps, progress=progress)
         info["test"][scenario] = res.summary()
         if method == "mw-maddpg" and scenario == "test-1" and "gif_policy" not in keep:
             keep["gif_policy"] = res.trainer.policy
@@ -257,15 +271,17 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
     return info
 
 
-def _evaluate_xi(xi: dict, recipe, test: MetaTestConfig, scenario: str, device: str) -> EvalResult:
+def _evaluate_xi(xi: dict, recipe, test: MetaTestConfig, scenario: str, device: str, max_steps: int | None) -> EvalResult:
     """Table 4 metrics of ξ itself on ``scenario`` (no adaptation), with the meta-test's battles and seed."""
     from uavswarm.maddpg.evaluation import evaluate
     from uavswarm.maddpg.learner import MADDPGLearner
     from uavswarm.meta.mw_maddpg import load_initialization, make_task_env
+    from uavswarm.scenario import scenario_config
 
-    learner = MADDPGLearner.from_env(make_task_env(scenario, 1, 0, device), network=recipe.network, device=device)
+    cfg = scenario_config(scenario, **({} if max_steps is None else {"max_steps": max_steps}))
+    learner = MADDPGLearner.from_env(make_task_env(cfg, 1, 0, device), network=recipe.network, device=device)
     load_initialization(learner, xi)
-    return evaluate(learner.policy, scenario, num_battles=test.eval_battles, seed=test.eval_seed, device=device)
+    return evaluate(learner.policy, cfg, num_battles=test.eval_battles, seed=test.eval_seed, device=device)
 
 
 # ---------------------------------------------------------------------------- report
@@ -374,10 +390,11 @@ def write_plots(units: list[dict], out: Path) -> list[Path]:
     return written
 
 
-def write_gif(policy, args: argparse.Namespace, out: Path, seed: int) -> Path:
+def write_gif(policy, args: argparse.Namespace, out: Path, seed: int, max_steps: int | None) -> Path:
     from uavswarm.envs import SwarmEnv, record_episode
 
-    env = SwarmEnv("test-1", num_envs=1, device=args.device, seed=seed)
+    env = SwarmEnv("test-1", num_envs=1, device=args.device, seed=seed,
+                   **({} if max_steps is None else {"max_steps": max_steps}))
     return record_episode(env, policy, out / "battle_test-1.gif", progress=not args.no_progress)
 
 
@@ -444,7 +461,7 @@ def main(argv: list[str] | None = None) -> dict:
             learner = MADDPGLearner.from_env(env, network=recipes["mw-maddpg"](args.seeds[0]).network, device=args.device)
             load_initialization(learner, out / f"mw-maddpg-seed{args.seeds[0]}" / "xi.pt")
             policy = learner.policy
-        files.append(write_gif(policy, args, out, args.seeds[0]))
+        files.append(write_gif(policy, args, out, args.seeds[0], recipes["mw-maddpg"](args.seeds[0]).max_steps))
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     agg = aggregate(units)
     table = markdown_report(agg, units, args, seconds, cpu, recipes_used)

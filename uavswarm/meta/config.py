@@ -266,7 +266,8 @@ class MetaRecipeConfig(Config):
     distribution, ``[meta_train]`` the run, ``[meta_test]`` the few-shot test, and the MADDPG
     tables shared with :class:`uavswarm.maddpg.config.RecipeConfig`: ``[maddpg]``,
     ``[network]``, ``[exploration]``, ``[replay]``, ``[logger]``. ``meta.weighting = "uniform"``
-    makes it MAML-MADDPG.
+    makes it MAML-MADDPG. ``max_steps`` (top level) overrides the battle length of every env
+    of the experiment (``None``: the scenarios' own, 150 steps).
 
     Examples:
         >>> cfg = MetaRecipeConfig.from_dict({"meta": {"weighting": "uniform"}, "tasks": {"num_envs": 8}})
@@ -281,6 +282,7 @@ class MetaRecipeConfig(Config):
 
     name: str = "mw_maddpg"
     description: str = ""
+    max_steps: int | None = None
     meta: MetaTrainerConfig = dataclasses.field(default_factory=MetaTrainerConfig)
     tasks: TaskConfig = dataclasses.field(default_factory=TaskConfig)
     meta_train: MetaTrainConfig = dataclasses.field(default_factory=MetaTrainConfig)
@@ -294,6 +296,8 @@ class MetaRecipeConfig(Config):
     def check(self) -> None:
         from uavswarm.scenario.config import SCENARIO_NAMES
 
+        if self.max_steps is not None:
+            check_range("max_steps", self.max_steps, 1)
         if self.tasks.source == "scenarios":
             for name in self.tasks.scenarios:
                 check_choice("tasks.scenarios", name, SCENARIO_NAMES)
@@ -314,6 +318,11 @@ class MetaRecipeConfig(Config):
             raise ConfigError(
                 f"replay.capacity={self.replay.capacity} is smaller than tasks.batch_size={self.tasks.batch_size}"
             )
+
+    @property
+    def scenario_overrides(self) -> dict:
+        """``ScenarioConfig`` overrides every env of the experiment uses (``max_steps``)."""
+        return {} if self.max_steps is None else {"max_steps": self.max_steps}
 
     @property
     def method(self) -> str:

@@ -24,6 +24,7 @@ from uavswarm.maddpg.evaluation import EvalResult
 from uavswarm.maddpg.trainer import MADDPGTrainer
 from uavswarm.meta.config import MetaRecipeConfig, MetaTestConfig
 from uavswarm.meta.mw_maddpg import initialization_state, load_initialization
+from uavswarm.scenario import ScenarioConfig, scenario_config
 
 __all__ = ["MetaTestResult", "meta_test", "maddpg_recipe_for", "pretrain_maddpg"]
 
@@ -57,6 +58,21 @@ class MetaTestResult:
             "after": self.after.as_dict(),
             "curve": [(f, r.as_dict()) for f, r in self.curve],
         }
+
+
+def _scenario(recipe, name: str, max_steps: int | None) -> ScenarioConfig:
+    if max_steps is None and isinstance(recipe, MetaRecipeConfig):
+        max_steps = recipe.max_steps
+    return scenario_config(name, **({} if max_steps is None else {"max_steps": max_steps}))
+
+
+def _env_fn(scenario: ScenarioConfig, device: str):
+    def env_fn(num_envs: int, seed: int):
+        from uavswarm.envs import SwarmEnv
+
+        return SwarmEnv(scenario, num_envs=num_envs, device=device, seed=seed)
+
+    return env_fn
 
 
 def maddpg_recipe_for(
@@ -126,6 +142,7 @@ def meta_test(
     device: str | torch.device | None = None,
     logger: Any | None = None,
     test: MetaTestConfig | None = None,
+    max_steps: int | None = None,
     progress: bool = False,
 ) -> MetaTestResult:
     """Evaluate ξ on ``scenario``, adapt it by MADDPG training for ``frames``, evaluate again.
@@ -140,6 +157,8 @@ def meta_test(
         device: torch device (default: the recipe's).
         logger: a torchrl logger for the adaptation run (metrics under its usual names).
         test: the :class:`MetaTestConfig` (default ``recipe.meta_test``).
+        max_steps: battle length override (default: a meta recipe's ``max_steps``; ``None``
+            keeps the scenario's).
         progress: tqdm bar over the adaptation frames.
 
     Returns:
@@ -159,12 +178,13 @@ def meta_test(
         device = recipe.meta_train.device if isinstance(recipe, MetaRecipeConfig) else recipe.train.device
     device = str(device)
     mrecipe = maddpg_recipe_for(recipe, scenario, frames=frames, seed=seed, device=device, test=given_test)
-    trainer = MADDPGTrainer(mrecipe, device=device, logger=logger, output_dir=None)
+    scenario_cfg = _scenario(recipe, scenario, max_steps)
+    trainer = MADDPGTrainer(mrecipe, device=device, logger=logger, output_dir=None, env_fn=_env_fn(scenario_cfg, device))
     if initialization is not None:
         load_initialization(trainer.learner, initialization)
 
     def evaluation() -> EvalResult:
-        return trainer.evaluate(scenario, num_battles=test.eval_battles, seed=test.eval_seed)
+        return trainer.evaluate(scenario_cfg, num_battles=test.eval_battles, seed=test.eval_seed)
 
     curve = [(0, evaluation())]
     per_batch = mrecipe.train.frames_per_batch
@@ -196,6 +216,7 @@ def pretrain_maddpg(
     device: str | torch.device | None = None,
     logger: Any | None = None,
     switch_every: int | None = None,
+    max_steps: int | None = None,
     progress: bool = False,
 ) -> tuple[dict, MADDPGTrainer]:
     """The MADDPG baseline: no meta-training, plain MADDPG on the training scenarios.
@@ -212,6 +233,7 @@ def pretrain_maddpg(
         device: torch device.
         logger: a torchrl logger.
         switch_every: frames between scenario switches (default: two collector batches).
+        max_steps: battle length override (default: a meta recipe's ``max_steps``).
         progress: tqdm bar.
 
     Returns:
@@ -223,7 +245,8 @@ def pretrain_maddpg(
         device = recipe.meta_train.device if isinstance(recipe, MetaRecipeConfig) else recipe.train.device
     device = str(device)
     mrecipe = maddpg_recipe_for(recipe, scenarios[0], frames=frames, seed=seed, device=device)
-    trainer = MADDPGTrainer(mrecipe, device=device, logger=logger, output_dir=None)
+    configs = [_scenario(recipe, name, max_steps) for name in scenarios]
+    trainer = MADDPGTrainer(mrecipe, device=device, logger=logger, output_dir=None, env_fn=_env_fn(configs[0], device))
     per_batch = mrecipe.train.frames_per_batch
     switch_every = switch_every or 2 * per_batch
     base = trainer.env
@@ -236,7 +259,7 @@ def pretrain_maddpg(
         bar = tqdm(total=frames, unit="frame", desc="maddpg " + "+".join(scenarios), leave=False)
     k = 0
     while trainer.frames < frames:
-        base.set_scenario(scenarios[k % len(scenarios)])
+        base.set_scenario(configs[k % len(configs)])
         start = trainer.frames
         trainer.train(min(switch_every, frames - trainer.frames), progress=False)
         k += 1

@@ -51,7 +51,7 @@ from uavswarm.meta.config import MetaRecipeConfig
 from uavswarm.meta.tasks import LayoutTaskSampler, ScenarioTasks
 from uavswarm.meta.trainer import MetaTrainer
 from uavswarm.meta.weights import MetaWeights
-from uavswarm.scenario import ScenarioConfig
+from uavswarm.scenario import ScenarioConfig, scenario_config
 
 __all__ = [
     "MetaMADDPGTrainer",
@@ -227,10 +227,11 @@ class MetaMADDPGTrainer:
         self.env_factory = env_factory or make_task_env
         torch.manual_seed(run.seed)
         K = recipe.meta.num_tasks
+        overrides = recipe.scenario_overrides
         if recipe.tasks.source == "random":
-            self.task_sampler: Any = LayoutTaskSampler("random", seed=run.seed)
+            self.task_sampler: Any = LayoutTaskSampler(scenario_config("random", **overrides), seed=run.seed)
         else:
-            self.task_sampler = ScenarioTasks(recipe.tasks.scenarios)
+            self.task_sampler = ScenarioTasks(recipe.tasks.scenarios, **overrides)
         first = self.task_sampler(K)
         self._envs = [
             self.env_factory(first[k], recipe.tasks.num_envs, self._env_seed(0, k), self.device) for k in range(K)

@@ -49,7 +49,7 @@ def plot_weights(weights: torch.Tensor | Sequence[Sequence[float]], path: str | 
     fig, ax = plt.subplots(figsize=(7, 3.5), dpi=100)
     steps = torch.arange(1, W.shape[0] + 1)
     for k in range(W.shape[1]):
-        ax.plot(steps.numpy(), W[:, k].numpy(), label=f"$W_{k}$", lw=1.2)
+        ax.plot(steps.numpy(), W[:, k].numpy(), label=f"$W_{k}$", lw=1.2, marker="o" if W.shape[0] <= 40 else None, ms=3)
     ax.axhline(1.0 / W.shape[1], color="grey", lw=0.8, ls="--", label="uniform (MAML)")
     ax.set_xlabel("meta step")
     ax.set_ylabel("normalized task weight $W_k$")

@@ -73,14 +73,15 @@ class ScenarioTasks:
 
     Args:
         names: scenario names, one per task slot.
+        **overrides: ``ScenarioConfig`` fields to change in each (e.g. ``max_steps``).
 
     Examples:
         >>> [t.name for t in ScenarioTasks(["train-1", "train-2"])(2)]
         ['train-1', 'train-2']
     """
 
-    def __init__(self, names: Sequence[str]) -> None:
-        self.tasks = [scenario_config(n) for n in names]
+    def __init__(self, names: Sequence[str], **overrides) -> None:
+        self.tasks = [scenario_config(n, **overrides) for n in names]
 
     def __call__(self, num_tasks: int) -> list[ScenarioConfig]:
         if num_tasks != len(self.tasks):

@@ -1,0 +1,81 @@
+"""The main job (examples/mw_maddpg.py) runs end to end on a seconds-long budget and reports every method."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "mw_maddpg.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("mw_maddpg_example", EXAMPLE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def example():
+    return _load()
+
+
+def test_main_job_end_to_end_then_resume(example, tmp_path):
+    """--budget test: every output exists, the table has all methods on both test scenarios, --resume reuses the runs.
+
+    (About 20 s on 2 shared cores: three methods are pre-trained, meta-tested on two scenarios and
+    evaluated on four, and one battle is rendered.)
+    """
+    out = tmp_path / "run"
+    argv = ["--budget", "test", "--seeds", "0", "--output-dir", str(out), "--no-progress"]
+    result = example.main(argv)
+    for name in ("results.md", "results.json", "reward_curves.png", "success_curves.png", "task_weights.png",
+                 "battle_test-1.gif"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    table = result["table"]
+    for scenario in ("test-1", "test-2", "train-1", "train-2"):
+        for method in ("mw-maddpg", "maml-maddpg", "maddpg"):
+            assert f"| {scenario} | {method} |" in table
+    assert "78.76 ± 7.94" in table and "13.88 ± 7.76" in table  # the paper's figures beside ours
+    agg = json.loads((out / "results.json").read_text())["aggregate"]
+    assert set(agg["after"]["test-1"]) == {"mw-maddpg", "maml-maddpg", "maddpg"}
+    for method, row in agg["after"]["test-2"].items():
+        assert 0.0 <= row["success_rate"][0] <= 100.0 and 0.0 <= row["attack_alive"][0] <= 3.0
+    units = json.loads((out / "results.json").read_text())["units"]
+    frames = {u["method"]: u["pretrain_frames"] for u in units}
+    assert frames["maddpg"] == frames["mw-maddpg"] == frames["maml-maddpg"]  # equal pre-training budgets
+    assert all(r["frames"] == 64 for u in units for r in u["test"].values())  # equal adaptation budgets
+    assert (out / "mw-maddpg-seed0" / "xi.pt").is_file() and (out / "logs").is_dir()
+
+    again = example.main(argv + ["--resume", "--no-gif", "--methods", "mw-maddpg", "maddpg"])
+    assert again["aggregate"]["after"]["test-1"]["mw-maddpg"] == result["aggregate"]["after"]["test-1"]["mw-maddpg"]
+    assert "maml-maddpg" not in again["table"]
+
+
+def test_help_explains_every_option(example, capsys):
+    """--help lists each option with its explanation."""
+    with pytest.raises(SystemExit) as exit_info:
+        example.parse_args(["--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    for option in ("--recipe-mw", "--recipe-maml", "--recipe-maddpg", "--methods", "--budget", "--iterations",
+                   "--adapt-frames", "--pretrain-frames", "--max-steps", "--seeds", "--device", "--threads",
+                   "--logger", "--wandb-online", "--output-dir", "--resume", "--no-gif", "--no-progress"):
+        assert option in text
+
+
+def test_bad_options_fail_with_one_line_errors(example, tmp_path, capsys):
+    """Bad options and recipes are refused before any work, naming the problem."""
+    with pytest.raises(SystemExit):
+        example.parse_args(["--adapt-frames", "-5"])
+    assert "--adapt-frames=-5 must be >= 0" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[meta]\nweighting = 'sometimes'\n")
+    with pytest.raises(SystemExit, match="weighting='sometimes' is not one of"):
+        example.main(["--recipe-mw", str(bad), "--output-dir", str(tmp_path / "x"), "--budget", "test"])
+    with pytest.raises(SystemExit, match="must set meta.weighting = 'uniform'"):
+        example.main(["--recipe-maml", str(EXAMPLE.parents[1] / "recipes" / "mw_maddpg.toml"),
+                      "--output-dir", str(tmp_path / "y"), "--budget", "test"])
