@@ -61,8 +61,20 @@ def _strategic(state: BattleState, scale: float) -> torch.Tensor:
     )  # (B, 6)
 
 
+def _drop_self(full: torch.Tensor, lower: torch.Tensor) -> torch.Tensor:
+    """``(B, U, U, ...)`` pairwise values → ``(B, U, U-1, ...)`` without ``j = i`` (``j`` ascending).
+
+    Entry ``k`` of row ``i`` is column ``k`` for ``k < i`` and column ``k + 1`` otherwise; one
+    broadcast ``where`` does it, much faster on CPU than advanced indexing.
+    """
+    return torch.where(lower, full[:, :, :-1], full[:, :, 1:])
+
+
 def observe(state: BattleState, const: BattleConstants, uav_uav_dist: torch.Tensor | None = None) -> torch.Tensor:
     """Every red UAV's observation, ``(B, U, OBS_DIM)`` float32 (layout in the module docstring).
+
+    Written block by block into one preallocated tensor (the step's largest output), with the
+    masks applied per block, so no full-size temporary is made.
 
     Args:
         state: the battle state.
@@ -78,21 +90,31 @@ def observe(state: BattleState, const: BattleConstants, uav_uav_dist: torch.Tens
     cfg = const.cfg
     scale = 1.0 / cfg.map_size
     b = state.uav_pos.shape[0]
-    alive = state.uav_alive
+    alive = state.uav_alive  # (B, U)
+    alive_f = alive.unsqueeze(-1).to(torch.float32)  # (B, U, 1)
+    obs = torch.empty((b, N_UAV, OBS_DIM), device=state.uav_pos.device)
+
+    # own block (9) and strategic targets (6), zero for the dead
     kin = _uav_kinematic_features(state, scale, cfg.v_max)  # (B, U, 5)
-    step_frac = (state.step.float() / cfg.max_steps).view(b, 1, 1).expand(b, N_UAV, 1)
-    own = torch.cat((kin, _ammo(state, const), alive.float().unsqueeze(-1), step_frac), -1)  # (B, U, 9)
-    strategic = _strategic(state, scale).unsqueeze(1).expand(b, N_UAV, STRATEGIC_DIM)
+    torch.mul(kin, alive_f, out=obs[..., 0:5])
+    torch.mul(_ammo(state, const), alive_f, out=obs[..., 5:7])
+    obs[..., 7:8] = alive_f
+    torch.mul((state.step.to(torch.float32) / cfg.max_steps).view(b, 1, 1), alive_f, out=obs[..., 8:9])
+    torch.mul(_strategic(state, scale).unsqueeze(1), alive_f, out=obs[..., OWN_DIM : OWN_DIM + STRATEGIC_DIM])
 
+    # the other UAVs: visible iff both alive and j within i's detection range
     if uav_uav_dist is None:
-        uav_uav_dist = (state.uav_pos.unsqueeze(2) - state.uav_pos.unsqueeze(1)).pow(2).sum(-1).sqrt()
-    other = const.other_index  # (U, U-1)
-    visible = (uav_uav_dist <= const.uav_range.view(1, N_UAV, 1)) & alive.unsqueeze(1)  # (B, i, j)
-    visible = visible.gather(2, other.unsqueeze(0).expand(b, N_UAV, N_UAV - 1))  # (B, U, U-1)
-    per_uav = torch.cat((kin, state.uav_last_action), -1)  # (B, U, 8)
-    others = per_uav[:, other]  # (B, U, U-1, 8)
-    others = torch.cat((visible.float().unsqueeze(-1), others), -1) * visible.unsqueeze(-1)
+        uav_uav_dist = torch.cdist(state.uav_pos, state.uav_pos, compute_mode="donot_use_mm_for_euclid_dist")  # (B, i, j)
+    visible = (uav_uav_dist <= const.uav_range.view(1, N_UAV, 1)) & alive.unsqueeze(1) & alive.unsqueeze(2)
+    visible = _drop_self(visible, const.lower_other)  # (B, U, U-1)
+    feat = torch.cat((torch.ones_like(alive_f), kin, state.uav_last_action), -1)  # (B, U, 9): 1, kin, a^{t-1}
+    others = obs[..., OWN_DIM + STRATEGIC_DIM : OWN_DIM + STRATEGIC_DIM + (N_UAV - 1) * OTHER_DIM]
+    # rows j != i of every i at once: one index_select over the flattened (U·9) features
+    gathered = torch.index_select(feat.reshape(b, N_UAV * OTHER_DIM), 1, const.other_feature_index)
+    torch.mul(gathered.view(b, N_UAV, N_UAV - 1, OTHER_DIM), visible.unsqueeze(-1),
+              out=others.view(b, N_UAV, N_UAV - 1, OTHER_DIM))
 
+    # the fire units from the shared red picture, all zeros for unknown units (and dead observers)
     known = state.fire_unit_known
     fu = torch.cat(
         (known.float().unsqueeze(-1), state.fire_unit_pos * scale,
@@ -101,10 +123,9 @@ def observe(state: BattleState, const: BattleConstants, uav_uav_dist: torch.Tens
          state.radar_destroyed.float().unsqueeze(-1)),
         -1,
     ) * known.unsqueeze(-1)  # (B, F, 6)
-    fu = fu.reshape(b, 1, N_FIRE_UNITS * FIRE_UNIT_DIM).expand(b, N_UAV, N_FIRE_UNITS * FIRE_UNIT_DIM)
-
-    obs = torch.cat((own, strategic, others.reshape(b, N_UAV, -1), fu), -1)
-    return obs * alive.unsqueeze(-1)
+    fu = fu.reshape(b, 1, N_FIRE_UNITS * FIRE_UNIT_DIM)
+    torch.mul(fu, alive_f, out=obs[..., OBS_DIM - N_FIRE_UNITS * FIRE_UNIT_DIM :])
+    return obs
 
 
 def global_state(state: BattleState, const: BattleConstants) -> torch.Tensor:

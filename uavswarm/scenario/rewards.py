@@ -68,6 +68,7 @@ def shaping_distance(
     fire_unit_pos: torch.Tensor,
     fire_unit_counts: torch.Tensor,
     command_post_pos: torch.Tensor,
+    uav_fu_dist: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """``d_i``: distance of each UAV to the nearest counted fire unit, else to the command post.
 
@@ -75,6 +76,7 @@ def shaping_distance(
         uav_pos: ``(B, U, 2)``; fire_unit_pos: ``(B, F, 2)``.
         fire_unit_counts: ``(B, F)`` bool, the fire units in the target set.
         command_post_pos: ``(B, 2)``, used where no fire unit counts.
+        uav_fu_dist: optional precomputed ``(B, U, F)`` UAV-to-fire-unit distances.
 
     Returns:
         ``(B, U)`` km.
@@ -84,9 +86,10 @@ def shaping_distance(
         ...     torch.tensor([[0.0, 1.0]])).item()
         5.0
     """
-    d_fu = (uav_pos.unsqueeze(2) - fire_unit_pos.unsqueeze(1)).pow(2).sum(-1).sqrt()  # (B, U, F)
-    d_fu = torch.where(fire_unit_counts.unsqueeze(1), d_fu, float("inf")).amin(-1)
-    d_cp = (uav_pos - command_post_pos.unsqueeze(1)).pow(2).sum(-1).sqrt()  # (B, U)
+    if uav_fu_dist is None:
+        uav_fu_dist = torch.cdist(uav_pos, fire_unit_pos, compute_mode="donot_use_mm_for_euclid_dist")  # (B, U, F)
+    d_fu = torch.where(fire_unit_counts.unsqueeze(1), uav_fu_dist, float("inf")).amin(-1)
+    d_cp = torch.hypot(uav_pos[..., 0] - command_post_pos[:, 0:1], uav_pos[..., 1] - command_post_pos[:, 1:2])  # (B, U)
     return torch.where(fire_unit_counts.any(-1, keepdim=True), d_fu, d_cp)
 
 

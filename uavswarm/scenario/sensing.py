@@ -21,7 +21,9 @@ def pairwise_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         >>> pairwise_distance(torch.zeros(1, 1, 2), torch.tensor([[[3.0, 4.0]]])).item()
         5.0
     """
-    return (a.unsqueeze(-2) - b.unsqueeze(-3)).pow(2).sum(-1).sqrt()
+    # cdist's direct kernel avoids broadcasting over the tiny trailing (x, y) dimension, which
+    # is several times slower on CPU; no matrix-multiply shortcut, so distances stay exact.
+    return torch.cdist(a, b, compute_mode="donot_use_mm_for_euclid_dist")
 
 
 def update_red_knowledge(

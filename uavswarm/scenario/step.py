@@ -177,7 +177,7 @@ def battle_step(
     )
     targets_counted = ~radar_destroyed0
     d_before = shaping_distance(state.uav_pos, fu_pos, targets_counted, state.command_post_pos)
-    d_after = shaping_distance(pos, fu_pos, targets_counted, state.command_post_pos)
+    d_after = shaping_distance(pos, fu_pos, targets_counted, state.command_post_pos, uav_fu_dist)
     shaping = torch.where(alive0, distance_shaping(d_before, d_after, cfg.shaping_lambda), 0.0)
     reward = uav_rewards(team, shaping, alive0)
 
