@@ -103,6 +103,10 @@ class RewardTDReplayBuffer(TensorDictReplayBuffer):
         if not self._reward_td():
             return super().extend(tensordicts, update_priority=update_priority)
         index = super().extend(tensordicts, update_priority=False)
-        if update_priority is not False and "index" in tensordicts.keys():
-            self.update_tensordict_priority(tensordicts)
+        if update_priority is not False:
+            # Written data that carry a TD error enter with it (as with TorchRL's PER). The
+            # returned indices are used: the parent sets "index" on a transformed copy.
+            priority = self._td_priority(tensordicts)
+            if priority is not None:
+                self.update_priority(index, priority)
         return index

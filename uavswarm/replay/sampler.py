@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import weakref
 from pathlib import Path
 from typing import Any, Literal, Sequence
 
@@ -208,6 +209,7 @@ class RewardTDPrioritizedSampler(Sampler):
         self._rank_c_max = math.inf
         self._dist_valid = False
         self._one = torch.ones(1, dtype=torch.int32, device=dev)
+        self._storage_ref: weakref.ref | None = None
 
     # -- TorchRL Sampler API -------------------------------------------------------------------
     @property
@@ -229,6 +231,10 @@ class RewardTDPrioritizedSampler(Sampler):
 
     def mark_update(self, index: int | torch.Tensor, *, storage: Storage | None = None) -> None:
         """Slots whose content changed are treated as new items (count 0, default TD priority)."""
+        if storage is not None:
+            # TorchRL's buffers pass their storage on every write: remember it (weakly) so that
+            # introspection (probabilities(), ranks(), ...) can fold the new items in by itself.
+            self._storage_ref = weakref.ref(storage)
         self._mark_written(index)
 
     def _sampleable_count(self, storage: Storage, batch_size: int) -> int:
@@ -242,8 +248,7 @@ class RewardTDPrioritizedSampler(Sampler):
         self._flush(storage)
         if self._td.n == 0:
             raise RuntimeError("Cannot sample from an empty storage.")
-        if self._td_calls >= self.refresh_every:
-            self._apply_td()
+        self._apply_due_td()
         if not self._dist_valid:
             self._refresh_distribution()
         if self._total <= 0:  # every stored item is forgotten
@@ -289,7 +294,7 @@ class RewardTDPrioritizedSampler(Sampler):
                 (``ReplayBuffer.update_priority`` always passes it).
         """
         if self._pending:
-            if storage is None:
+            if storage is None and (self._storage_ref is None or self._storage_ref() is None):
                 raise RuntimeError(
                     "update_priority needs storage= while newly written items are pending "
                     "(their rewards are read from it)"
@@ -347,10 +352,8 @@ class RewardTDPrioritizedSampler(Sampler):
         Returns:
             float64 tensor summing to 1 (all zeros if every item is forgotten).
         """
-        if storage is not None:
-            self._flush(storage)
-        if self._td_calls >= self.refresh_every:
-            self._apply_td()
+        self._flush_if_possible(storage)
+        self._apply_due_td()
         hi = self._td.hi
         if hi == 0:
             return torch.zeros(0, dtype=torch.float64, device=self.device)
@@ -360,10 +363,13 @@ class RewardTDPrioritizedSampler(Sampler):
         return p / self._total if self._total > 0 else p
 
     def ranks(self) -> dict[str, torch.Tensor]:
-        """Current ``rank_T``, ``rank_r`` (int32) and sample counts ``m`` of slots ``0..hi-1``.
+        """``rank_T``, ``rank_r`` (int32) and sample counts ``m`` of slots ``0..hi-1``.
 
-        Pending (not yet applied, see ``refresh_every``) TD updates are not included.
+        As the next :meth:`sample` sees them: TD updates that ``refresh_every`` still holds
+        back are not included.
         """
+        self._flush_if_possible(None)
+        self._apply_due_td()
         hi = self._td.hi
         return {
             "rank_td": self._td.rank[:hi].clone(),
@@ -372,7 +378,9 @@ class RewardTDPrioritizedSampler(Sampler):
         }
 
     def priorities(self) -> dict[str, torch.Tensor]:
-        """Stored ``P_T = |δ|+ε`` and ``P_r = r+ε`` (float32) of slots ``0..hi-1`` (applied ones)."""
+        """``P_T = |δ|+ε`` and ``P_r = r+ε`` (float32) of slots ``0..hi-1``, as :meth:`ranks`."""
+        self._flush_if_possible(None)
+        self._apply_due_td()
         hi = self._td.hi
         return {"td": self._td.values[:hi].clone(), "reward": self._reward.values[:hi].clone()}
 
@@ -383,8 +391,7 @@ class RewardTDPrioritizedSampler(Sampler):
         Forgotten items (``p' = 0``) come first; ties are broken oldest-written first (FIFO).
         Pending TD updates are applied first. Used by :class:`~uavswarm.replay.ForgettingWriter`.
         """
-        if storage is not None:
-            self._flush(storage)
+        self._flush_if_possible(storage)
         self._apply_td()
         n, hi = self._td.n, self._td.hi
         if not 0 <= k <= n:
@@ -416,6 +423,16 @@ class RewardTDPrioritizedSampler(Sampler):
         return total / self._max_capacity
 
     # -- internals -------------------------------------------------------------------------------
+    def _flush_if_possible(self, storage: Storage | None) -> None:
+        if storage is None and self._storage_ref is not None:
+            storage = self._storage_ref()
+        if storage is not None:
+            self._flush(storage)
+
+    def _apply_due_td(self) -> None:
+        if self._td_calls >= self.refresh_every:
+            self._apply_td()
+
     def _apply_td(self) -> None:
         """Fold the pending TD updates into the ranks (last value wins for repeated slots)."""
         self._td_calls = 0
@@ -517,7 +534,10 @@ class RewardTDPrioritizedSampler(Sampler):
         if not self._pending:
             return
         if storage is None:
+            storage = self._storage_ref() if self._storage_ref is not None else None
+        if storage is None:
             raise RuntimeError("newly written items are pending: pass the storage to read their rewards")
+        self._storage_ref = weakref.ref(storage)
         self._apply_td()  # TD updates issued before these writes come first
         written = torch.cat(self._pending)
         if bool((written >= self._max_capacity).any()) or bool((written < 0).any()):
@@ -630,6 +650,11 @@ class RewardTDPrioritizedSampler(Sampler):
     def loads(self, path: str | Path) -> None:
         path = Path(path).absolute()
         self.load_state_dict(torch.load(path / _STATE_FILE, weights_only=True))
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__()
+        state["_storage_ref"] = None  # weak references do not pickle; the buffer passes it again
+        return state
 
     def __repr__(self) -> str:
         return (
