@@ -234,3 +234,21 @@ def test_env_render_and_record_episode(tmp_path):
     assert iio.imread(path, index=None).shape[0] == 5
     with pytest.raises(TypeError, match="battle_state"):
         record_episode(object(), None, tmp_path / "no.gif")
+
+
+def test_random_battle_example_writes_a_gif(tmp_path, capsys):
+    """examples/random_battle.py runs a short scripted battle, prints its outcome, writes the GIF."""
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "examples" / "random_battle.py"
+    spec = importlib.util.spec_from_file_location("random_battle_example", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "battle.gif"
+    outcome = module.main(["--policy", "scripted", "--max-steps", "3", "--size", "128", "--output", str(out)])
+    assert out.exists() and iio.imread(out, index=None).shape[1:] == (128, 128, 3)
+    assert outcome["detect_alive"] == 4.0 and outcome["win"] == 0.0  # 3 steps: still far from blue
+    assert f"wrote {out}" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        module.main(["--max-steps", "0"])

@@ -141,23 +141,33 @@ class BattleRenderer:
         self.ax = self.fig.add_axes((0.075, 0.045, 0.9, top - 0.055))
         self._map_size: float | None = None
         self._build()
-        # Everything but the axes decoration and the legend changes per frame: those are drawn
-        # once into a cached background (blitting), which keeps a frame cheap.
-        # The header texts change only on events; they are drawn when they change and restored
-        # from a copy otherwise (glyph rendering is the dearest part of a frame).
+        # Three layers, cheapest first (blitting): the axes decoration and the legend are drawn
+        # once into a cached background; blue's side (fire units, envelopes, targets, their
+        # labels) changes only on events and is cached per blue situation; red's side (UAVs,
+        # tracks, missiles, shots, the clock) is drawn every frame. The header texts are cached
+        # per content. Glyph rendering is the dearest part of a frame, hence the caches.
         self._header = [self._title, *self._status, self._badge]
-        self._dynamic = sorted(
-            [*self.ax.patches, *self.ax.lines, *self.ax.collections, *self.ax.texts,
-             *(t for t in self.fig.texts if t not in self._header)],
+        self._blue = sorted(
+            [*self._radar_circles, *self._sam_circles, *self._fire_unit_marks, self._fire_unit_located,
+             *self._fire_unit_labels, self._command_post, self._airport, self._wrecks_blue,
+             *self._target_labels],
             key=lambda a: a.get_zorder(),
         )
-        for artist in [*self._dynamic, *self._header]:
+        blue_ids = {id(a) for a in self._blue} | {id(a) for a in self._header}
+        self._red = sorted(
+            [a for a in (*self.ax.patches, *self.ax.lines, *self.ax.collections, *self.ax.texts, *self.fig.texts)
+             if id(a) not in blue_ids],
+            key=lambda a: a.get_zorder(),
+        )
+        for artist in [*self._blue, *self._red, *self._header]:
             artist.set_animated(True)
         self._background = None
         self._legend_region = None
         self._header_bbox = None
         self._header_key: tuple | None = None
         self._header_region = None
+        self._blue_key: tuple | None = None
+        self._blue_region = None
 
     # ------------------------------------------------------------------ construction
     def _fs(self, points: float) -> float:
@@ -184,7 +194,6 @@ class BattleRenderer:
         # Fire units: radar (40 km) and SAM (35 km) envelopes, the unit, wreck cross, located ring.
         self._radar_circles = [circle(2) for _ in range(N_FIRE_UNITS)]
         self._sam_circles = [circle(3) for _ in range(N_FIRE_UNITS)]
-        self._fire_units = ax.plot([], [], "^", ms=9 * lw, mew=1.0 * lw, zorder=8)[0]
         self._fire_unit_marks = [
             ax.plot([], [], "^", ms=9 * lw, mew=1.0 * lw, zorder=8)[0] for _ in range(N_FIRE_UNITS)
         ]
@@ -216,10 +225,11 @@ class BattleRenderer:
             for _ in range(N_UAV)
         ]
         self._uav_wrecks = ax.plot([], [], "X", ms=8 * lw, mew=0.8 * lw, mec="black", zorder=10)[0]
+        # UAV names as text-path markers: drawn as cached paths, far cheaper than glyphs.
         self._uav_labels = [
-            ax.text(0, 0, f"{'D' if i < N_DETECT else 'A'}{i if i < N_DETECT else i - N_DETECT}",
-                    fontsize=fs(5.5), zorder=12, ha="left", va="bottom", clip_on=True,
-                    color=c["detect"] if i < N_DETECT else c["attack"])
+            ax.plot([], [], ls="none", zorder=12, ms=9 * lw, mew=0.0,
+                    marker=rf"$\mathrm{{{'D' if i < N_DETECT else 'A'}{i if i < N_DETECT else i - N_DETECT}}}$",
+                    color=c["detect"] if i < N_DETECT else c["attack"])[0]
             for i in range(N_UAV)
         ]
         # Missiles: SAMs in flight with their guidance line; red shots and kills.
@@ -230,7 +240,7 @@ class BattleRenderer:
         ax.add_collection(self._shots)
         self._kills = ax.plot([], [], "*", ms=22 * lw, color=c["kill"], mec=c["wreck"], mew=0.8 * lw, zorder=14)[0]
         # Text.
-        self._title = self.fig.text(0.5, 1.0 - 0.03 * 640 / self.size[1], "", ha="center", va="center",
+        self._title = self.fig.text(0.075, 1.0 - 0.03 * 640 / self.size[1], "", ha="left", va="center",
                                     fontsize=fs(11), fontweight="bold")
         self._status = [
             self.fig.text(0.075, 1.0 - (0.066 + 0.03 * k) * 640 / self.size[1], "", ha="left", va="center",
@@ -359,6 +369,7 @@ class BattleRenderer:
             top = self.ax.get_window_extent().y1 + 1
             self._header_bbox = Bbox.from_extents(0, top, self.size[0], self.size[1])
             self._header_key = None
+            self._blue_key = None
 
         past = self._past_states(history, index)
 
@@ -392,7 +403,6 @@ class BattleRenderer:
             label.set_position((fu[k, 0] - 3.5, fu[k, 1]))  # west of the unit: blue's rear stays clear
             label.set_text(text)
             label.set_color(c["destroyed"] if dead[k] else c["blue"])
-        self._fire_units.set_data([], [])
         self._fire_unit_located.set_data(fu[known & ~dead, 0], fu[known & ~dead, 1])
 
         # ---- strategic targets
@@ -427,8 +437,8 @@ class BattleRenderer:
             self._style_circle(self._uav_range_circles[i], pos[i], float(const.uav_range[i]),
                                edge=color, ls=":", lw=0.8 * lw, alpha=0.45, visible=bool(alive[i]))
             label = self._uav_labels[i]
-            label.set_position((pos[i, 0] + 2.5, pos[i, 1] + 2.0))
-            label.set_alpha(1.0 if alive[i] else 0.5)
+            label.set_data([pos[i, 0] + 4.0], [pos[i, 1] + 3.5])
+            label.set_visible(bool(alive[i]))  # a wreck is a cross, unlabelled: less clutter
         for a in range(N_ATTACK):
             i = N_DETECT + a
             self._style_circle(self._shoot_circles[a], pos[i], cfg.shoot_range, edge=c["attack"], ls="--",
@@ -510,7 +520,19 @@ class BattleRenderer:
         self._badge.set_color(badge_color)
         self._badge.get_bbox_patch().set_edgecolor(badge_color)
 
-        self.canvas.restore_region(self._background)
+        blue_key = (fu.tobytes(), on.tobytes(), dead.tobytes(), known.tobytes(), sam_left.tobytes(),
+                    _np(s.command_post_pos).tobytes(), _np(s.airport_pos).tobytes(),
+                    bool(s.command_post_destroyed), bool(s.airport_destroyed))
+        if blue_key == self._blue_key:
+            self.canvas.restore_region(self._blue_region)
+        else:
+            self.canvas.restore_region(self._background)
+            for artist in self._blue:
+                if artist.get_visible():
+                    self.fig.draw_artist(artist)
+            self._blue_region = self.canvas.copy_from_bbox(self.fig.bbox)
+            self._blue_key = blue_key
+            self._header_key = None  # the full-frame copy holds no header
         key = (*(t.get_text() for t in self._header), badge_color)
         if key == self._header_key:
             self.canvas.restore_region(self._header_region)
@@ -519,7 +541,7 @@ class BattleRenderer:
                 self.fig.draw_artist(artist)
             self._header_region = self.canvas.copy_from_bbox(self._header_bbox)
             self._header_key = key
-        for artist in self._dynamic:
+        for artist in self._red:
             if artist.get_visible():
                 self.fig.draw_artist(artist)
         self.canvas.restore_region(self._legend_region)  # the legend stays on top
