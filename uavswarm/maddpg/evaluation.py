@@ -375,3 +375,4 @@ def _base_env(env: EnvBase) -> EnvBase:
     while hasattr(env, "base_env"):
         env = env.base_env
     return env
+

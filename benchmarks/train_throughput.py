@@ -1,0 +1,176 @@
+"""Training-loop throughput: our MADDPG loop against a plain TorchRL MADDPG loop, same run.
+
+"Plain TorchRL" is the loop of TorchRL's multi-agent DDPG tutorial
+(``tutorials/multiagent_competitive_ddpg.py``): per group a ``MultiAgentMLP`` actor with
+``TanhModule``, ``AdditiveGaussianModule`` exploration, a ``MultiAgentMLP`` critic over the
+group's own observations and actions (``centralized=True``), one ``DDPGLoss`` + ``SoftUpdate``
++ two Adam optimisers per group, one uniform ``ReplayBuffer`` per group, and a collector
+over the same env. Both loops use the same ``SwarmEnv`` (scenario, ``num_envs``), the same
+``frames_per_batch``, minibatch size, gradient steps per batch, hidden widths, activation
+and parameter sharing (Table 3 / the default recipe). Ours additionally runs the
+centralized critics over the global state and both groups' actions, the all-group target
+actors, OU noise and (for the ``rtd`` rows) the Reward-TD sampler with priority updates.
+
+One *update* is one gradient step of every group's actor and critic (+ target update).
+The loops are run interleaved, iteration by iteration, so that load from other processes
+on a shared machine hits both alike. Reported: env frames per second of collection, updates
+per second of training, and end-to-end frames per second of whole iterations.
+
+Run::
+
+    OMP_NUM_THREADS=1 python benchmarks/train_throughput.py --iterations 8
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, RandomSampler, ReplayBuffer
+from torchrl.modules import AdditiveGaussianModule, MultiAgentMLP, TanhModule
+from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
+
+from uavswarm.envs import SwarmEnv
+from uavswarm.maddpg.config import RecipeConfig, ReplayConfig
+from uavswarm.maddpg.trainer import MADDPGTrainer
+
+
+class TutorialMADDPG:
+    """TorchRL's multi-agent DDPG tutorial loop, sized like our recipe."""
+
+    def __init__(self, recipe: RecipeConfig, scenario: str, seed: int) -> None:
+        torch.manual_seed(seed)
+        t, m, n = recipe.train, recipe.maddpg, recipe.network
+        self.env = SwarmEnv(scenario, num_envs=t.num_envs, seed=seed)
+        env = self.env
+        self.groups = list(env.group_map)
+        self.m = m
+        self.policies, self.explore, self.losses, self.updaters, self.opt, self.rbs = {}, {}, {}, {}, {}, {}
+        for g, agents in env.group_map.items():
+            obs_dim = env.observation_spec[g, "observation"].shape[-1]
+            act_dim = env.full_action_spec[g, "action"].shape[-1]
+            actor_net = MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=act_dim, n_agents=len(agents),
+                                      centralized=False, share_params=n.share_actor_params,
+                                      num_cells=list(n.hidden), activation_class=nn.ReLU)
+            param = TensorDictModule(actor_net, in_keys=[(g, "observation")], out_keys=[(g, "param")])
+            tanh = TanhModule(in_keys=[(g, "param")], out_keys=[(g, "action")],
+                              spec=env.full_action_spec_unbatched[g, "action"])
+            policy = TensorDictSequential(param, tanh)
+            self.policies[g] = policy
+            self.explore[g] = TensorDictSequential(
+                policy, AdditiveGaussianModule(spec=tanh.spec, annealing_num_steps=t.total_frames // 2,
+                                               action_key=(g, "action"), sigma_init=0.9, sigma_end=0.1))
+            cat = TensorDictModule(lambda obs, action: torch.cat([obs, action], dim=-1),
+                                   in_keys=[(g, "observation"), (g, "action")], out_keys=[(g, "obs_action")])
+            critic_net = MultiAgentMLP(n_agent_inputs=obs_dim + act_dim, n_agent_outputs=1, n_agents=len(agents),
+                                       centralized=True, share_params=n.share_critic_params,
+                                       num_cells=list(n.hidden), activation_class=nn.ReLU)
+            critic = TensorDictSequential(cat, TensorDictModule(critic_net, in_keys=[(g, "obs_action")],
+                                                                out_keys=[(g, "state_action_value")]))
+            loss = DDPGLoss(actor_network=policy, value_network=critic, delay_value=True, loss_function="l2")
+            loss.set_keys(state_action_value=(g, "state_action_value"), reward=(g, "reward"), done=(g, "done"),
+                          terminated=(g, "terminated"))
+            loss.make_value_estimator(ValueEstimators.TD0, gamma=m.gamma)
+            self.losses[g] = loss
+            self.updaters[g] = SoftUpdate(loss, tau=m.tau)
+            self.opt[g] = {
+                "loss_actor": torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=m.actor_lr),
+                "loss_value": torch.optim.Adam(loss.value_network_params.flatten_keys().values(), lr=m.critic_lr),
+            }
+            self.rbs[g] = ReplayBuffer(storage=LazyTensorStorage(recipe.replay.capacity), sampler=RandomSampler(),
+                                       batch_size=m.minibatch_size)
+        self.collector = Collector(env, TensorDictSequential(*self.explore.values()),
+                                   frames_per_batch=t.frames_per_batch, total_frames=-1)
+        self._it = iter(self.collector)
+        self.num_updates = 0
+
+    def collect(self):
+        batch = next(self._it)
+        for g in self.groups:
+            group_batch = batch.exclude(*[k for o in self.groups if o != g for k in (o, ("next", o))])
+            self.rbs[g].extend(group_batch.reshape(-1))
+            self.explore[g][-1].step(batch.numel())
+        return batch.numel()
+
+    def train(self, steps: int) -> None:
+        for _ in range(steps):
+            for g in self.groups:
+                sub = self.rbs[g].sample()
+                vals = self.losses[g](sub)
+                for name in ("loss_actor", "loss_value"):
+                    vals[name].backward()
+                    opt = self.opt[g][name]
+                    torch.nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], self.m.max_grad_norm)
+                    opt.step()
+                    opt.zero_grad()
+                self.updaters[g].step()
+            self.num_updates += 1
+
+
+class OursLoop:
+    def __init__(self, recipe: RecipeConfig) -> None:
+        self.trainer = MADDPGTrainer(recipe)
+
+    def collect(self):
+        return self.trainer.collect(self.trainer.recipe.train.frames_per_batch).numel()
+
+    def train(self, steps: int) -> None:
+        for _ in range(steps):
+            self.trainer.train_step()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--iterations", type=int, default=8, help="timed iterations per loop (after 2 warm-up ones)")
+    p.add_argument("--scenario", default="train-1", help="scenario of the shared env (default train-1)")
+    p.add_argument("--num-envs", type=int, default=64, help="parallel battles (default 64, the recipe's)")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    base = RecipeConfig.from_dict({"train": {"scenario": args.scenario, "num_envs": args.num_envs, "eval_every": 0,
+                                             "checkpoint_every": 0, "progress_bar": False, "seed": args.seed}})
+    steps = base.maddpg.updates_per_batch
+    loops = {
+        "TorchRL tutorial MADDPG (uniform)": TutorialMADDPG(base, args.scenario, args.seed),
+        "ours, uniform replay": OursLoop(base.replace(replay=ReplayConfig.arm("uniform"))),
+        "ours, Reward-TD + forgetting (default)": OursLoop(base),
+    }
+    stats = {k: {"collect": [], "train": [], "frames": 0} for k in loops}
+    for it in range(args.iterations + 2):
+        for name, loop in loops.items():
+            t0 = time.perf_counter()
+            frames = loop.collect()
+            t1 = time.perf_counter()
+            loop.train(steps)
+            t2 = time.perf_counter()
+            if it >= 2:
+                stats[name]["collect"].append(t1 - t0)
+                stats[name]["train"].append(t2 - t1)
+                stats[name]["frames"] = frames
+        print(f"iteration {it + 1}/{args.iterations + 2}", file=sys.stderr, flush=True)
+
+    ref = "TorchRL tutorial MADDPG (uniform)"
+    rows = {}
+    for name, s in stats.items():
+        c, t = statistics.median(s["collect"]), statistics.median(s["train"])
+        rows[name] = (s["frames"] / c, steps / t, s["frames"] / (c + t))
+    print(f"\nSwarmEnv {args.scenario}, {args.num_envs} battles, {base.train.frames_per_batch} frames/batch, "
+          f"minibatch {base.maddpg.minibatch_size}, {steps} updates/batch, hidden {list(base.network.hidden)}, "
+          f"torch threads {args.threads}; medians of {args.iterations} interleaved iterations\n")
+    print("| loop | env frames/s (collect) | updates/s (train) | frames/s (whole iteration) | ratio vs TorchRL (iteration) |")
+    print("|---|---|---|---|---|")
+    for name, (fps, ups, it_fps) in rows.items():
+        print(f"| {name} | {fps:,.0f} | {ups:,.1f} | {it_fps:,.0f} | {it_fps / rows[ref][2]:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
