@@ -112,3 +112,19 @@ def test_bad_arguments():
         evaluate(random_policy, env=env, num_battles=0)
     with pytest.raises(TypeError, match="policy"):
         evaluate(42, env=env, num_battles=1)
+
+
+def test_baselines_give_the_scale_on_swarm_env():
+    """On train-1, the random policy wins rarely and the scripted doctrine wins mostly — the
+    scale learned policies are read against (seeded, so the numbers are fixed)."""
+    from uavswarm.maddpg.baselines import baseline_table
+    from uavswarm.maddpg.evaluation import scripted_policy_module
+
+    rand = evaluate(random_policy, "train-1", num_battles=64, seed=0)
+    scripted = evaluate(scripted_policy_module, "train-1", num_battles=64, seed=0)
+    assert rand.success_rate.mean <= 10.0
+    assert scripted.success_rate.mean >= 50.0
+    assert scripted.ruin_number.mean >= scripted.success_rate.mean / 100  # a win ruins the command post
+    table = baseline_table(("train-1",), num_battles=64, seed=0)
+    assert f"| train-1 | random | {rand.reward} | {rand.success_rate} |" in table
+    assert f"| train-1 | scripted | {scripted.reward} | {scripted.success_rate} |" in table
