@@ -120,7 +120,7 @@ def test_full_episode_terminates_and_lost_uavs_leave():
                 assert agent in env.agents
         assert steps <= env.env.const.cfg.max_steps
     assert lost_seen, "the scripted doctrine loses detect UAVs to the SAMs in train-1"
-    final = next(iter(infos.values()))["episode"]
+    final = next(iter(infos.values()))
     assert final["win"] == 1.0 and final["command_post_destroyed"] == 1.0
     assert all(terms.values())  # won: the battle terminated
     with pytest.raises(RuntimeError, match="reset"):
@@ -166,3 +166,18 @@ def test_bad_actions_are_rejected():
         env.step({"ghost": np.zeros(2, np.float32)})
     env.step({"detect_0": np.array([5.0, -5.0], np.float32)})
     assert torch.equal(env.env.battle_state.uav_last_action[0, 0, :2], torch.tensor([1.0, -1.0]))
+
+
+def test_torchrl_pettingzoo_wrapper_round_trip():
+    """TorchRL's PettingZooWrapper accepts it: groups by UAV kind, specs consistent, rollout to done."""
+    from torchrl.envs import PettingZooWrapper
+    from torchrl.envs.utils import check_env_specs
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # TorchRL warns that it was tested with another PettingZoo version
+        env = PettingZooWrapper(SwarmParallelEnv("train-1", seed=0, max_steps=6), use_mask=True)
+    assert env.group_map == {"detect": AGENTS[:4], "attack": AGENTS[4:]}
+    check_env_specs(env)
+    td = env.rollout(10, break_when_any_done=True)
+    assert td.batch_size == (6,) and bool(td["next", "truncated"][-1])
+    assert td["next", "attack", "info", "alive"].shape == (6, 3)

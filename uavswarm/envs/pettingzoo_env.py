@@ -46,8 +46,9 @@ class SwarmParallelEnv(ParallelEnv):
     Per agent: observation ``float32 (OBS_DIM,)`` (§3.3.1, as in ``SwarmEnv``), action
     ``float32`` in ``[-1, 1]`` — ``(2,)`` for detect UAVs (turn rate, acceleration) and ``(8,)``
     for attack UAVs (plus the six target logits, argmax, "hold fire" first) — and the UAV's own
-    reward. ``infos[agent]`` holds ``{"alive": bool, "episode": {...}}`` with the running
-    battle outcome of :data:`~uavswarm.envs.swarm_env.EPISODE_KEYS`. :meth:`state` is the
+    reward. ``infos[agent]`` holds ``{"alive": bool}`` and, flat beside it, the running battle
+    outcome under the names of :data:`~uavswarm.envs.swarm_env.EPISODE_KEYS` (``win``,
+    ``return``, ...). :meth:`state` is the
     global state for centralized critics (``state_space``). Actions missing for a live agent
     are zeros (fly straight, hold fire); actions for agents that left are ignored.
 
@@ -246,7 +247,8 @@ class SwarmParallelEnv(ParallelEnv):
 
     def _infos(self, td: TensorDict, agents: list[str]) -> dict[str, dict[str, Any]]:
         episode = {k: float(td["episode", k].reshape(-1)[0]) for k in EPISODE_KEYS}
+        # Flat {name: number} dicts, so TorchRL's PettingZooWrapper can build specs from them.
         return {
-            agent: {"alive": bool(self._agent_array(td, agent, "alive").reshape(-1)[0]), "episode": dict(episode)}
+            agent: {"alive": bool(self._agent_array(td, agent, "alive").reshape(-1)[0]), **episode}
             for agent in agents
         }
