@@ -359,7 +359,7 @@ class RewardTDPrioritizedSampler(Sampler):
             return torch.zeros(0, dtype=torch.float64, device=self.device)
         if not self._dist_valid:
             self._refresh_distribution()
-        p = self._p[:hi].to(torch.float64).clamp_min_(0.0)  # -0.0 -> 0.0
+        p = self._p[:hi].to(torch.float64).abs_()  # every entry is >= 0 or -0.0: -0.0 -> 0.0
         return p / self._total if self._total > 0 else p
 
     def ranks(self) -> dict[str, torch.Tensor]:
@@ -526,8 +526,14 @@ class RewardTDPrioritizedSampler(Sampler):
         if isinstance(index, tuple):
             raise ValueError("RewardTDPrioritizedSampler supports 1-D storages only")
         index = torch.as_tensor(index, dtype=torch.long, device=self.device).reshape(-1)
-        if index.numel():
-            self._pending.append(index)
+        if not index.numel():
+            return
+        # TorchRL announces each write twice (writer -> mark_update, buffer -> extend/add); two
+        # consecutive announcements of the same slots mean the same thing: keep one.
+        last = self._pending[-1] if self._pending else None
+        if last is not None and last.shape == index.shape and torch.equal(last, index):
+            return
+        self._pending.append(index)
 
     def _flush(self, storage: Storage | None) -> None:
         """Fold newly written slots in: read their rewards, give them the default TD priority."""
