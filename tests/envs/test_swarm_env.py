@@ -90,13 +90,20 @@ def test_partial_reset_leaves_other_battles_untouched():
     env = SwarmEnv("random", num_envs=4, seed=3)
     td = env.reset()
     policy = random_policy(2)
-    for _ in range(15):
+    for i in range(15):
+        if i == 14:  # a dead UAV everywhere, so that an in-place reset would show in "alive"
+            alive = env.battle_state.uav_alive.clone()
+            alive[:, 0] = False
+            env.battle_state.uav_alive = alive
         td = env.step(policy(td))["next"]
     before = env.battle_state.clone()
     ret_before = td["episode", "return"].clone()
+    last_step, last_step_values = td.copy(), td.clone()  # same tensors / a deep copy
     mask = torch.tensor([True, False, True, False])
     td.set("_reset", mask.unsqueeze(-1))
     out = env.reset(td)
+    # the reset wrote nothing into tensors an earlier step returned (a rollout keeps those)
+    assert (last_step == last_step_values).all()
     after = env.battle_state
     keep = ~mask
     for key in before.to_dict():

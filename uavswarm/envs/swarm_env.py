@@ -12,6 +12,8 @@ Collectors, MADDPG losses and the meta-trainer read it through the contract of
 
 from __future__ import annotations
 
+import functools
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
@@ -36,7 +38,7 @@ from uavswarm.scenario import (
     scripted_policy,
 )
 
-__all__ = ["SwarmEnv", "GROUPS", "EPISODE_KEYS", "DETECT_ACTION_DIM", "ATTACK_ACTION_DIM"]
+__all__ = ["SwarmEnv", "fused_step", "GROUPS", "EPISODE_KEYS", "DETECT_ACTION_DIM", "ATTACK_ACTION_DIM"]
 
 #: Agent groups and their sizes (§3.1.1).
 GROUPS = {"detect": N_DETECT, "attack": N_ATTACK}
@@ -49,6 +51,58 @@ EPISODE_KEYS = (
 #: :data:`~uavswarm.scenario.TARGET_NAMES` entry for the attack UAVs (argmax; "hold" first).
 DETECT_ACTION_DIM = 2
 ATTACK_ACTION_DIM = 2 + N_TARGETS
+
+
+def _episode_stats(state: BattleState) -> torch.Tensor:
+    """``(B, 6)`` float32: win, command post, airport, radars destroyed, detect / attack UAVs alive."""
+    f32 = torch.float32
+    cp = state.command_post_destroyed.to(f32)
+    return torch.stack(
+        (cp, cp, state.airport_destroyed.to(f32), state.radar_destroyed.sum(-1).to(f32),
+         state.uav_alive[:, :N_DETECT].sum(-1).to(f32), state.uav_alive[:, N_DETECT:].sum(-1).to(f32)),
+        -1,
+    )
+
+
+def fused_step(
+    const: BattleConstants,
+    state: BattleState,
+    detect_action: torch.Tensor,
+    attack_action: torch.Tensor,
+    uniforms: torch.Tensor,
+) -> tuple[BattleState, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Everything of one env step that is pure tensor work: decode actions, step, observe.
+
+    Args:
+        const: the battle constants.
+        state: the current battle state.
+        detect_action: ``(B, 4, 2)``; attack_action: ``(B, 3, 2 + N_TARGETS)`` (target logits, argmax).
+        uniforms: ``(B, n_random(const))`` uniforms in ``[0, 1)``.
+
+    Returns:
+        ``new_state``, observations ``(B, U, OBS_DIM)``, global state ``(B, STATE_DIM)``, rewards
+        ``(B, U)``, ``terminated`` and ``truncated`` ``(B,)``, this step's team return
+        ``(B,)`` (Table 2 team terms + mean shaping of the UAVs alive at its start) and the
+        episode statistics ``(B, 6)`` (``EPISODE_KEYS`` but ``return``).
+
+    Examples:
+        >>> from uavswarm.scenario import ScenarioConfig
+        >>> const = BattleConstants.from_config(ScenarioConfig())
+        >>> out = fused_step(const, initial_state(const, 2), torch.zeros(2, 4, 2), torch.zeros(2, 3, 8),
+        ...                  torch.rand(2, n_random(const)))
+        >>> out[1].shape, out[7].shape
+        (torch.Size([2, 7, 87]), torch.Size([2, 6]))
+    """
+    turn = torch.cat((detect_action[..., 0], attack_action[..., 0]), -1)  # (B, U)
+    accel = torch.cat((detect_action[..., 1], attack_action[..., 1]), -1)  # (B, U)
+    target_choice = attack_action[..., 2:].argmax(-1)  # (B, A)
+    state, outcome = battle_step(state, const, turn, accel, target_choice, uniforms)
+    n_alive = outcome["alive_before"].sum(-1).clamp_min(1)
+    return_step = outcome["team_reward"] + outcome["shaping"].sum(-1) / n_alive
+    return (
+        state, observe(state, const), global_state(state, const), outcome["reward"],
+        outcome["terminated"], outcome["truncated"], return_step, _episode_stats(state),
+    )
 
 
 class SwarmEnv(EnvBase):
@@ -143,6 +197,7 @@ class SwarmEnv(EnvBase):
         self._cfg = cfg
         self.const = BattleConstants.from_config(cfg, self.device)
         self._n_random = n_random(self.const)
+        self._step_fn = functools.partial(fused_step, self.const)
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self) -> None:
@@ -189,15 +244,18 @@ class SwarmEnv(EnvBase):
     # ------------------------------------------------------------------ reset / step
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = self._reset_mask(tensordict)
+        # Never in place: earlier outputs (e.g. ``alive``, ``("episode", "return")``) may be
+        # views of the current tensors and must keep their values.
         if mask is None:
             self.battle_state = initial_state(self.const, self.num_envs, self._generator)
-            self._episode_return.zero_()
+            self._episode_return = torch.zeros(self.num_envs, device=self.device)
         else:
             n = int(mask.sum())
             if n:
-                fresh = initial_state(self.const, n, self._generator)
-                self.battle_state[mask] = fresh
-                self._episode_return[mask] = 0.0
+                state = self.battle_state.clone()
+                state[mask] = initial_state(self.const, n, self._generator)
+                self.battle_state = state
+                self._episode_return = torch.where(mask, 0.0, self._episode_return)
         false = torch.zeros((self.num_envs,), dtype=torch.bool, device=self.device)
         return self._output(self.battle_state, false, false)
 
@@ -216,72 +274,60 @@ class SwarmEnv(EnvBase):
         return None if bool(reset.all()) else reset
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        detect_action = tensordict.get(("detect", "action"))  # (B, 4, 2)
-        attack_action = tensordict.get(("attack", "action"))  # (B, 3, 8)
-        turn = torch.cat((detect_action[..., 0], attack_action[..., 0]), -1)  # (B, U)
-        accel = torch.cat((detect_action[..., 1], attack_action[..., 1]), -1)  # (B, U)
-        target_choice = attack_action[..., 2:].argmax(-1)  # (B, A)
         uniforms = torch.rand((self.num_envs, self._n_random), generator=self._generator, device=self.device)
-        state, outcome = battle_step(self.battle_state, self.const, turn, accel, target_choice, uniforms)
+        state, obs, gstate, reward, terminated, truncated, return_step, stats = self._step_fn(
+            self.battle_state, tensordict.get(("detect", "action")), tensordict.get(("attack", "action")), uniforms
+        )
         self.battle_state = state
-        alive0 = outcome["alive_before"]
-        n_alive = alive0.sum(-1).clamp_min(1)
-        mean_shaping = outcome["shaping"].sum(-1) / n_alive
-        self._episode_return += outcome["team_reward"] + mean_shaping
-        return self._output(state, outcome["terminated"], outcome["truncated"], outcome["reward"])
+        self._episode_return = self._episode_return + return_step
+        return self._output_td(obs, gstate, state.uav_alive, terminated, truncated, stats, reward)
 
-    def _output(
+    def _output(self, state: BattleState, terminated: torch.Tensor, truncated: torch.Tensor) -> TensorDictBase:
+        """The reset output: observations of ``state`` with the given flags, no reward."""
+        obs = observe(state, self.const)
+        return self._output_td(obs, global_state(state, self.const), state.uav_alive, terminated, truncated,
+                               _episode_stats(state), None)
+
+    def _output_td(
         self,
-        state: BattleState,
+        obs: torch.Tensor,
+        gstate: torch.Tensor,
+        alive: torch.Tensor,
         terminated: torch.Tensor,
         truncated: torch.Tensor,
-        reward: torch.Tensor | None = None,
+        stats: torch.Tensor,
+        reward: torch.Tensor | None,
     ) -> TensorDictBase:
-        b = self.num_envs
-        obs = observe(state, self.const)  # (B, U, OBS_DIM)
+        # The step's hot path: every entry already has its final shape, dtype and device, so the
+        # tensordicts are assembled without per-entry validation (TensorDict._new_unsafe, the
+        # constructor TorchRL's own envs use); check_env_specs and the tests verify the result.
+        b, dev = self.num_envs, self.device
+        new = TensorDict._new_unsafe
         done = (terminated | truncated).unsqueeze(-1)  # (B, 1)
         terminated = terminated.unsqueeze(-1)
-        alive = state.uav_alive.unsqueeze(-1)  # (B, U, 1)
-        groups = {}
+        alive = alive.unsqueeze(-1)  # (B, U, 1)
+        if reward is not None:
+            reward = reward.unsqueeze(-1)
+        out = {}
         start = 0
-        for group, n in GROUPS.items():
+        for group, n in GROUPS.items():  # two groups: assembling keys, not simulating UAVs
             sl = slice(start, start + n)
             start += n
+            shape = torch.Size([b, n, 1])
             entries = {
                 "observation": obs[:, sl],
                 "alive": alive[:, sl],
-                "done": done.unsqueeze(1).expand(b, n, 1),
-                "terminated": terminated.unsqueeze(1).expand(b, n, 1),
+                "done": done.unsqueeze(1).expand(shape),
+                "terminated": terminated.unsqueeze(1).expand(shape),
             }
             if reward is not None:
-                entries["reward"] = reward[:, sl].unsqueeze(-1)
-            groups[group] = TensorDict(entries, batch_size=(b, n), device=self.device)
-        f32 = torch.float32
-        episode = TensorDict(
-            {
-                "win": state.command_post_destroyed.to(f32).unsqueeze(-1),
-                "command_post_destroyed": state.command_post_destroyed.to(f32).unsqueeze(-1),
-                "airport_destroyed": state.airport_destroyed.to(f32).unsqueeze(-1),
-                "radars_destroyed": state.radar_destroyed.sum(-1, keepdim=True).to(f32),
-                "detect_alive": state.uav_alive[:, :N_DETECT].sum(-1, keepdim=True).to(f32),
-                "attack_alive": state.uav_alive[:, N_DETECT:].sum(-1, keepdim=True).to(f32),
-                "return": self._episode_return.unsqueeze(-1).clone(),
-            },
-            batch_size=(b,),
-            device=self.device,
-        )
-        return TensorDict(
-            {
-                **groups,
-                "state": global_state(state, self.const),
-                "episode": episode,
-                "done": done,
-                "terminated": terminated,
-                "truncated": truncated.unsqueeze(-1),
-            },
-            batch_size=(b,),
-            device=self.device,
-        )
+                entries["reward"] = reward[:, sl]
+            out[group] = new(entries, batch_size=torch.Size([b, n]), device=dev)
+        episode = {key: stats[:, i : i + 1] for i, key in enumerate(EPISODE_KEYS[:-1])}
+        episode["return"] = self._episode_return.unsqueeze(-1)
+        out["episode"] = new(episode, batch_size=self.batch_size, device=dev)
+        out.update(state=gstate, done=done, terminated=terminated, truncated=truncated.unsqueeze(-1))
+        return new(out, batch_size=self.batch_size, device=dev)
 
     # ------------------------------------------------------------------ actions
     def encode_actions(

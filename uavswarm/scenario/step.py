@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 
 import torch
+from tensordict import TensorDict
 
 from uavswarm.scenario.blue import blue_doctrine
 from uavswarm.scenario.config import N_ATTACK, N_DETECT, N_FIRE_UNITS, N_TARGETS, N_UAV
@@ -62,6 +63,12 @@ def n_random(const: BattleConstants) -> int:
         45
     """
     return random_layout(const)["sam_kill"].stop
+
+
+def _new_state(*, batch_size: torch.Size, device: torch.device, **fields: torch.Tensor) -> BattleState:
+    # Every field is computed here with its final shape, dtype and device, so the per-field
+    # validation of the tensorclass constructor (about 0.15 ms a step) is skipped.
+    return BattleState._from_tensordict(TensorDict._new_unsafe(fields, batch_size=batch_size, device=device))
 
 
 def battle_step(
@@ -187,7 +194,7 @@ def battle_step(
     last_action[:, N_DETECT:, 2] = target_choice.float() / (N_TARGETS - 1)
     last_action = last_action * alive0.unsqueeze(-1)
 
-    new_state = BattleState(
+    new_state = _new_state(
         uav_pos=pos, uav_heading=heading, uav_speed=speed, uav_alive=alive, uav_last_action=last_action,
         arm_left=shots["arm_left"], atg_left=shots["atg_left"], attack_reload=shots["reload"], fire_unit_pos=fu_pos,
         radar_on=blue["radar_on"], radar_destroyed=radar_destroyed, radar_on_steps=blue["radar_on_steps"],
