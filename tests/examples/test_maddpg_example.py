@@ -38,14 +38,15 @@ def test_help_explains_every_option():
         assert action.help, f"option {action.option_strings} has no help text"
 
 
-def test_bad_recipe_value_is_a_one_line_error(tmp_path):
+def test_bad_recipe_value_is_a_one_line_error(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text("[maddpg]\ntau = 3.0\n")
-    proc = _run("--recipe", str(bad), "--output-dir", str(tmp_path / "run"))
-    assert proc.returncode == 2
-    assert "bad.maddpg: tau=3.0 is out of range" in proc.stderr
+    with pytest.raises(SystemExit) as exit_:
+        _load().main(["--recipe", str(bad), "--output-dir", str(tmp_path / "run")])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == "examples/maddpg.py: error: bad.maddpg: tau=3.0 is out of range: must be <= 1.0"
     assert not (tmp_path / "run").exists()  # nothing was started
-
 
 
 def test_bad_override_is_rejected_before_training(tmp_path, capsys):

@@ -4,8 +4,7 @@ TD errors reaching the sampler inside the loop, logging, and exact resume after 
 from __future__ import annotations
 
 import csv
-import shutil
-import subprocess
+import importlib.util
 import sys
 
 import pytest
@@ -15,7 +14,7 @@ from torchrl.data.replay_buffers import PrioritizedSampler, RandomSampler
 from uavswarm.checkpoint import CheckpointError
 from uavswarm.envs import SwarmEnv
 from uavswarm.maddpg.config import RecipeConfig
-from uavswarm.maddpg.trainer import MADDPGTrainer
+from uavswarm.maddpg.trainer import MADDPGTrainer, make_logger
 from uavswarm.replay import ForgettingWriter, RewardTDPrioritizedSampler
 
 MAX_STEPS = 12  # short battles so that episodes end inside a test
@@ -152,13 +151,56 @@ def test_checkpoint_of_other_network_shape_is_refused(tmp_path):
     assert same.frames == 32 and len(same.replay_buffer) == 32
 
 
-def test_wandb_is_not_imported_unless_selected():
-    """Importing and running the trainer with the CSV logger never imports wandb."""
-    code = (
-        "import sys; from uavswarm.maddpg.trainer import MADDPGTrainer, make_logger; "
-        "from uavswarm.maddpg.config import RecipeConfig; import tempfile; "
-        "make_logger(RecipeConfig(), tempfile.mkdtemp() + '/run'); "
-        "assert 'wandb' not in sys.modules, 'wandb imported'"
-    )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+_FAKE_WANDB = """
+import os
+open({marker!r}, "w").write("imported")
+
+class _Config:
+    def update(self, *args, **kwargs):
+        pass
+
+class _Run:
+    id = "fake-run"
+    config = _Config()
+    def log(self, *args, **kwargs):
+        pass
+
+def init(**kwargs):
+    open({marker!r}, "w").write("init mode=" + os.environ.get("WANDB_MODE", "online"))
+    return _Run()
+"""
+
+
+def test_wandb_is_imported_only_when_selected_and_runs_offline(tmp_path, monkeypatch):
+    """The CSV default trains and logs without importing wandb; selecting the wandb backend
+    imports it and starts the run offline. A stand-in ``wandb`` package records both."""
+    import torchrl.record.loggers.wandb as torchrl_wandb
+
+    fake = tmp_path / "site" / "wandb"
+    fake.mkdir(parents=True)
+    marker = tmp_path / "wandb_marker"
+    (fake / "__init__.py").write_text(_FAKE_WANDB.format(marker=str(marker)))
+    monkeypatch.syspath_prepend(str(tmp_path / "site"))
+    monkeypatch.delitem(sys.modules, "wandb", raising=False)
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    monkeypatch.setattr(torchrl_wandb, "_has_wandb", True)
+    trainer = MADDPGTrainer(small_recipe(), output_dir=tmp_path / "csv", env_fn=env_fn)
+    trainer.train(frames=32, progress=False)
+    assert (tmp_path / "csv" / "scalars" / "replay" / "size.csv").is_file()
+    assert not marker.exists() and "wandb" not in sys.modules
+    wandb_recipe = small_recipe().replace(logger=small_recipe().logger.replace(backend="wandb"))
+    try:
+        logger = make_logger(wandb_recipe, tmp_path / "wb")
+    finally:
+        sys.modules.pop("wandb", None)
+    assert marker.read_text() == "init mode=dryrun"  # offline unless wandb_mode = "online"
+    assert type(logger).__name__ == "WandbLogger"
+    assert make_logger(small_recipe().replace(logger=small_recipe().logger.replace(backend="none")), tmp_path) is None
+
+
+def test_missing_wandb_is_a_clear_error(tmp_path, monkeypatch):
+    if importlib.util.find_spec("wandb") is not None:
+        pytest.skip("wandb is installed")
+    wandb_recipe = small_recipe().replace(logger=small_recipe().logger.replace(backend="wandb"))
+    with pytest.raises(ImportError, match=r"pip install 'uavswarm\[wandb\]'"):
+        make_logger(wandb_recipe, tmp_path / "wb")

@@ -80,7 +80,13 @@ def make_logger(recipe: RecipeConfig, output_dir: str | Path):
 
         # CSVLogger writes <log_dir>/<exp_name>/scalars: make that the run folder itself.
         return CSVLogger(exp_name=output_dir.name, log_dir=str(output_dir.parent))
-    from torchrl.record.loggers import WandbLogger  # imports wandb: only when asked for
+    try:
+        import wandb  # noqa: F401  (only when asked for)
+    except ImportError:
+        raise ImportError(
+            "logger.backend='wandb' needs the wandb package: pip install 'uavswarm[wandb]' (or use backend='csv')"
+        ) from None
+    from torchrl.record.loggers import WandbLogger
 
     return WandbLogger(
         exp_name=exp_name,
