@@ -84,11 +84,11 @@ BUDGETS: dict[str, dict[str, Any] | None] = {
     "test": dict(iterations=1, meta_steps=1, task_envs=2, task_steps=10, batch_size=16,
                  adapt_frames=64, test_envs=4, frames_per_batch=32, warmup=32, eval_every=1,
                  eval_battles=2, updates_per_batch=2, hidden=[16, 16, 16], max_steps=20),
-    "small": dict(iterations=6, meta_steps=4, task_envs=8, task_steps=150, batch_size=256,
+    "small": dict(iterations=5, meta_steps=4, task_envs=8, task_steps=150, batch_size=256,
                   adapt_frames=4096, test_envs=16, frames_per_batch=512, warmup=512, eval_every=4,
                   eval_battles=32, updates_per_batch=16, hidden=None, max_steps=None),
-    "medium": dict(iterations=40, meta_steps=8, task_envs=16, task_steps=150, batch_size=256,
-                   adapt_frames=32768, test_envs=32, frames_per_batch=1024, warmup=1024, eval_every=8,
+    "medium": dict(iterations=16, meta_steps=8, task_envs=16, task_steps=150, batch_size=256,
+                   adapt_frames=16384, test_envs=32, frames_per_batch=1024, warmup=1024, eval_every=4,
                    eval_battles=64, updates_per_batch=32, hidden=None, max_steps=None),
     "recipe": None,
 }
@@ -137,6 +137,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="reuse finished (method, seed) results in --output-dir and continue interrupted "
                    "meta-training from its latest checkpoint")
     p.add_argument("--no-gif", action="store_true", help="skip the GIF of a test battle")
+    p.add_argument("--no-references", action="store_true",
+                   help="skip the reference rows (random actions, scripted red doctrine)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = p.parse_args(argv)
     if args.iterations is not None and args.iterations < 0:
@@ -271,6 +273,21 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
     return info
 
 
+def reference_results(meta: MetaRecipeConfig, device: str) -> dict:
+    """Random actions and the scripted red doctrine on all four scenarios (the scale of the metrics)."""
+    from uavswarm.maddpg.evaluation import evaluate, random_policy, scripted_policy_module
+    from uavswarm.scenario import scenario_config
+
+    test = meta.meta_test
+    out: dict = {}
+    for name, policy in (("random", random_policy), ("scripted", scripted_policy_module)):
+        for scenario in TRAIN_SCENARIOS + TEST_SCENARIOS:
+            cfg = scenario_config(scenario, **meta.scenario_overrides)
+            res = evaluate(policy, cfg, num_battles=test.eval_battles, seed=test.eval_seed, device=device)
+            out.setdefault(name, {})[scenario] = res.as_dict()
+    return out
+
+
 def _evaluate_xi(xi: dict, recipe, test: MetaTestConfig, scenario: str, device: str, max_steps: int | None) -> EvalResult:
     """Table 4 metrics of ξ itself on ``scenario`` (no adaptation), with the meta-test's battles and seed."""
     from uavswarm.maddpg.evaluation import evaluate
@@ -313,7 +330,7 @@ def _cell(ms: tuple[float, float]) -> str:
 
 
 def markdown_report(agg: dict, units: list[dict], args: argparse.Namespace, seconds: float, cpu_seconds: float,
-                    recipes_used: dict) -> str:
+                    recipes_used: dict, references: dict | None = None) -> str:
     seeds = sorted({u["seed"] for u in units})
     methods = [m for m in METHODS if any(u["method"] == m for u in units)]
     names = {"reward": "reward", "success_rate": "success %", "ruin_number": "ruin number",
@@ -363,6 +380,15 @@ def markdown_report(agg: dict, units: list[dict], args: argparse.Namespace, seco
             ps = _cell(paper["success_rate"]) if paper else "—"
             pr = _cell(paper["reward"]) if paper else "—"
             lines.append(f"| {scenario} | {m} | " + " | ".join(_cell(row[k]) for k in METRICS) + f" | {ps} | {pr} |")
+    if references:
+        lines += ["", "## References: random actions and the scripted red doctrine (no learning)", "",
+                  "| scenario | policy | " + " | ".join(names[k] for k in METRICS) + " |",
+                  "|---|---|" + "---|" * len(METRICS)]
+        for scenario in TRAIN_SCENARIOS + TEST_SCENARIOS:
+            for name, by_s in references.items():
+                row = by_s[scenario]
+                lines.append(f"| {scenario} | {name} | " + " | ".join(f"{row[k][0]:.2f} ± {row[k][1]:.2f}" for k in METRICS) + " |")
+        lines += ["", "(± here is over battles, not seeds.)"]
     lines += ["", "Paper, §5.2.1 (Fig. 6–7): mean test reward MW / MAML / MADDPG = -1.39 / -1.59 / -4.93 "
               "(test-1), -2.25 / -2.18 / -4.05 (test-2); MW-MADDPG success 77.71 / 72.21 %. The paper's "
               "budget is ~5e5 meta-training episodes; compare the ordering, not the levels.", ""]
@@ -450,6 +476,9 @@ def main(argv: list[str] | None = None) -> dict:
     if bar is not None:
         bar.close()
 
+    references = None
+    if not args.no_references:
+        references = reference_results(recipes["mw-maddpg"](args.seeds[0]), args.device)
     files = write_plots(units, out)
     if not args.no_gif and "mw-maddpg" in args.methods:
         policy = keep.get("gif_policy")
@@ -464,9 +493,10 @@ def main(argv: list[str] | None = None) -> dict:
         files.append(write_gif(policy, args, out, args.seeds[0], recipes["mw-maddpg"](args.seeds[0]).max_steps))
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     agg = aggregate(units)
-    table = markdown_report(agg, units, args, seconds, cpu, recipes_used)
+    table = markdown_report(agg, units, args, seconds, cpu, recipes_used, references)
     (out / "results.md").write_text(table)
-    (out / "results.json").write_text(json.dumps({"aggregate": agg, "units": units, "seconds": seconds,
+    (out / "results.json").write_text(json.dumps({"aggregate": agg, "units": units, "references": references,
+                                                  "seconds": seconds,
                                                   "cpu_seconds": cpu, "argv": sys.argv[1:] if argv is None else argv}))
     files += [out / "results.md", out / "results.json"]
     print(table)

@@ -40,6 +40,7 @@ def test_main_job_end_to_end_then_resume(example, tmp_path):
         for method in ("mw-maddpg", "maml-maddpg", "maddpg"):
             assert f"| {scenario} | {method} |" in table
     assert "78.76 ± 7.94" in table and "13.88 ± 7.76" in table  # the paper's figures beside ours
+    assert "| test-1 | scripted |" in table and "| train-2 | random |" in table
     agg = json.loads((out / "results.json").read_text())["aggregate"]
     assert set(agg["after"]["test-1"]) == {"mw-maddpg", "maml-maddpg", "maddpg"}
     for method, row in agg["after"]["test-2"].items():
@@ -50,7 +51,7 @@ def test_main_job_end_to_end_then_resume(example, tmp_path):
     assert all(r["frames"] == 64 for u in units for r in u["test"].values())  # equal adaptation budgets
     assert (out / "mw-maddpg-seed0" / "xi.pt").is_file() and (out / "logs").is_dir()
 
-    again = example.main(argv + ["--resume", "--no-gif", "--methods", "mw-maddpg", "maddpg"])
+    again = example.main(argv + ["--resume", "--no-gif", "--no-references", "--methods", "mw-maddpg", "maddpg"])
     assert again["aggregate"]["after"]["test-1"]["mw-maddpg"] == result["aggregate"]["after"]["test-1"]["mw-maddpg"]
     assert "maml-maddpg" not in again["table"]
 
@@ -63,7 +64,7 @@ def test_help_explains_every_option(example, capsys):
     text = capsys.readouterr().out
     for option in ("--recipe-mw", "--recipe-maml", "--recipe-maddpg", "--methods", "--budget", "--iterations",
                    "--adapt-frames", "--pretrain-frames", "--max-steps", "--seeds", "--device", "--threads",
-                   "--logger", "--wandb-online", "--output-dir", "--resume", "--no-gif", "--no-progress"):
+                   "--logger", "--wandb-online", "--output-dir", "--resume", "--no-gif", "--no-references", "--no-progress"):
         assert option in text
 
 
