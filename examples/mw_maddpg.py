@@ -187,8 +187,9 @@ def scaled_meta_recipe(recipe: MetaRecipeConfig, args: argparse.Namespace, seed:
         max_steps = budget["max_steps"]
     if args.max_steps is not None:
         max_steps = args.max_steps
+    logger = recipe.logger.replace(backend="none") if args.logger == "none" else recipe.logger
     return recipe.replace(tasks=tasks, meta_train=train, meta_test=test, network=network, maddpg=maddpg,
-                          max_steps=max_steps)
+                          max_steps=max_steps, logger=logger)
 
 
 def scaled_maddpg_recipe(recipe: RecipeConfig, meta: MetaRecipeConfig, args: argparse.Namespace) -> RecipeConfig:
@@ -265,7 +266,8 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
     info["test"] = {}
     for scenario in TEST_SCENARIOS:
         res = meta_test(xi, recipe, scenario, seed=seed, device=args.device, test=shared_test,
-                        max_steps=mw_recipe.max_steps, progress=progress)
+                        max_steps=mw_recipe.max_steps, progress=progress,
+                        logger=make_logger(args, out, f"{method}-seed{seed}-{scenario}"))
         info["test"][scenario] = res.summary()
         if method == "mw-maddpg" and scenario == "test-1" and "gif_policy" not in keep:
             keep["gif_policy"] = res.trainer.policy

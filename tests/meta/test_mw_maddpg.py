@@ -152,6 +152,10 @@ def test_maml_recipe_keeps_uniform_weights_and_mw_moves_them(tmp_path):
     assert (W[:, 0] != 0.5).all()
     # Weights restart with each new batch of layouts (reset_weights_on_resample): step 3 is one step from 1/2.
     assert abs(W[2, 0] - 0.5) < abs(W[1, 0] - 0.5) + 1e-12
+    # ... and every W_k is logged per meta step through the recipe's torchrl CSV logger.
+    rows = (tmp_path / "mw" / "scalars" / "meta" / "W_0.csv").read_text().split()
+    assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4]
+    assert [float(r.split(",")[1]) for r in rows] == pytest.approx(W[:, 0].tolist())
 
 
 @pytest.mark.parametrize("resample_every", [1, 0])

@@ -56,6 +56,7 @@ from uavswarm.scenario import ScenarioConfig, scenario_config
 __all__ = [
     "MetaMADDPGTrainer",
     "MADDPGTask",
+    "make_logger",
     "make_task_env",
     "actor_params",
     "load_initialization",
@@ -63,6 +64,35 @@ __all__ = [
 ]
 
 EnvFactory = Callable[[ScenarioConfig, int, int, torch.device], EnvBase]
+
+
+def make_logger(recipe: MetaRecipeConfig, output_dir: str | Path):
+    """The recipe's :mod:`torchrl.record.loggers` logger for a run folder (``None`` for ``none``).
+
+    ``csv`` writes ``<output_dir>/scalars/<name>.csv`` (one file per metric, e.g.
+    ``scalars/meta/W_0.csv``); ``wandb`` is imported only when chosen and runs offline unless
+    ``logger.wandb_mode = "online"``.
+
+    Args:
+        recipe: the meta recipe (its ``[logger]`` table).
+        output_dir: the run folder.
+    """
+    cfg = recipe.logger
+    output_dir = Path(output_dir)
+    if cfg.backend == "none":
+        return None
+    if cfg.backend == "csv":
+        from torchrl.record.loggers import CSVLogger
+
+        return CSVLogger(exp_name=output_dir.name, log_dir=str(output_dir.parent))
+    from torchrl.record.loggers import WandbLogger
+
+    return WandbLogger(
+        exp_name=cfg.exp_name or output_dir.name,
+        save_dir=str(output_dir),
+        project=cfg.wandb_project,
+        offline=cfg.wandb_mode == "offline",
+    )
 
 
 def make_task_env(scenario: ScenarioConfig | str, num_envs: int, seed: int, device: torch.device | str) -> EnvBase:
@@ -193,9 +223,11 @@ class MetaMADDPGTrainer:
     Args:
         recipe: a :class:`~uavswarm.meta.config.MetaRecipeConfig` (``recipes/mw_maddpg.toml``).
         device: torch device (default ``recipe.meta_train.device``).
-        logger: a ``torchrl.record.loggers.Logger`` (``log_scalar(name, value, step)``), or
-            ``None``. Meta-step metrics go under ``meta/`` (``meta/W_k``: the normalized task
-            weights), per-iteration collection statistics under ``collect/``.
+        logger: a ``torchrl.record.loggers.Logger`` (``log_scalar(name, value, step)``);
+            ``None`` builds the recipe's ``[logger]`` (:func:`make_logger`: CSV files under
+            ``output_dir/scalars``, W&B offline by default, or none). Meta-step metrics go
+            under ``meta/`` (``meta/W_k``: the normalized task weights, step = meta step),
+            per-iteration collection statistics under ``collect/`` (step = iteration).
         output_dir: where checkpoints (``checkpoints/``) and ξ (``xi.pt``) are written
             (default: ``<logger.log_dir>/<name>-seed<seed>``).
         env_factory: ``f(scenario, num_envs, seed, device) -> env``; default
@@ -225,6 +257,8 @@ class MetaMADDPGTrainer:
             output_dir if output_dir is not None else Path(recipe.logger.log_dir) / f"{recipe.name}-seed{run.seed}"
         )
         self.env_factory = env_factory or make_task_env
+        if logger is None:
+            self.logger = make_logger(recipe, self.output_dir)
         torch.manual_seed(run.seed)
         K = recipe.meta.num_tasks
         overrides = recipe.scenario_overrides
