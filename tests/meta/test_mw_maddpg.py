@@ -237,3 +237,21 @@ def test_meta_recipe_errors_name_the_key():
         MetaRecipeConfig.from_dict({"meta": {"inner_lr": {"actors": 0.1}}})
     with pytest.raises(TypeError, match="MetaRecipeConfig"):
         MetaMADDPGTrainer({"meta": {}})
+
+
+def test_first_and_second_order_variants_take_different_meta_steps(tmp_path):
+    """Same seed, same data: the first-order meta step moves ξ, but not exactly as the second-order one does."""
+    runs = {}
+    for first_order in (False, True):
+        trainer = MetaMADDPGTrainer(tiny_recipe(meta={"first_order": first_order}, meta_train={"meta_steps_per_iteration": 1}),
+                                    output_dir=tmp_path / str(first_order))
+        xi0 = xi_of(trainer)
+        trainer.iteration()
+        runs[first_order] = {k: v - xi0[k] for k, v in xi_of(trainer).items()}
+    second, first = runs[False], runs[True]
+    assert any(v.abs().max() > 0 for v in first.values())
+    assert any(not torch.allclose(first[k], second[k], atol=0, rtol=0) for k in first)
+    # The Hessian term is a correction, not a different direction: the two steps stay well aligned.
+    a = torch.cat([v.flatten() for v in first.values()])
+    b = torch.cat([v.flatten() for v in second.values()])
+    assert torch.nn.functional.cosine_similarity(a, b, dim=0) > 0.9
