@@ -255,3 +255,13 @@ def test_first_and_second_order_variants_take_different_meta_steps(tmp_path):
     a = torch.cat([v.flatten() for v in first.values()])
     b = torch.cat([v.flatten() for v in second.values()])
     assert torch.nn.functional.cosine_similarity(a, b, dim=0) > 0.9
+
+
+@pytest.mark.parametrize("module_name", ["uavswarm.meta.tasks", "uavswarm.meta.plots"])
+def test_docstring_examples_of_the_maddpg_layer_run(module_name):
+    """The Examples blocks of the task samplers and plots are correct (run as doctests)."""
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(module_name), optionflags=doctest.ELLIPSIS, extraglobs={"torch": torch})
+    assert result.attempted > 0 and result.failed == 0
