@@ -1,0 +1,1 @@
+"""The uavswarm test suite."""
