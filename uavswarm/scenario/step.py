@@ -144,7 +144,7 @@ def battle_step(
         state.missile_pos, state.missile_target, state.missile_active, state.missile_age,
         radar_destroyed, fu_pos, pos, alive0, uniforms[:, cols["sam_kill"]].view(b, N_FIRE_UNITS, -1),
         step_length=cfg.sam_speed * cfg.dt, kill_prob=cfg.sam_kill_prob, radar_range=cfg.radar_range,
-        max_age=max(1, math.ceil(cfg.sam_max_flight / cfg.dt)),
+        max_age=max(1, math.ceil(cfg.sam_max_flight / cfg.dt)), fu_uav_dist=fu_uav_dist,
     )
     alive = alive0 & ~flights["uav_killed"]
     blue = blue_doctrine(

@@ -172,6 +172,7 @@ def advance_sam_missiles(
     kill_prob: float,
     radar_range: float,
     max_age: int,
+    fu_uav_dist: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """Fly the SAMs in the air one step; resolve impacts and self-destructs.
 
@@ -186,6 +187,8 @@ def advance_sam_missiles(
         kill_prob: kill probability at impact.
         radar_range: guidance range (target farther from the unit ⇒ guidance lost).
         max_age: steps after which a SAM self-destructs.
+        fu_uav_dist: optional precomputed ``(B, F, U)`` fire-unit-to-UAV distances (for the
+            guidance check; computed from the positions when absent).
 
     Returns:
         dict with ``missile_pos``, ``missile_active``, ``missile_age``, ``uav_killed (B, U)``
@@ -204,14 +207,17 @@ def advance_sam_missiles(
     flat_target = missile_target.reshape(b, f * s)
     target_pos = uav_pos.gather(1, flat_target.unsqueeze(-1).expand(b, f * s, 2)).view(b, f, s, 2)
     target_alive = uav_alive.gather(1, flat_target).view(b, f, s)
-    in_cover = (target_pos - fire_unit_pos.unsqueeze(2)).pow(2).sum(-1) <= radar_range**2
+    if fu_uav_dist is None:
+        in_cover = (target_pos - fire_unit_pos.unsqueeze(2)).pow(2).sum(-1) <= radar_range**2
+    else:
+        in_cover = fu_uav_dist.gather(2, missile_target) <= radar_range  # (B, F, S)
     guided = missile_active & ~radar_destroyed.unsqueeze(-1) & target_alive & in_cover
     to_target = target_pos - missile_pos  # (B, F, S, 2)
-    dist = to_target.pow(2).sum(-1).sqrt()
+    dist = torch.linalg.vector_norm(to_target, dim=-1)
     impact = guided & (dist <= step_length)
-    advance = to_target * (step_length / dist.clamp_min(1e-6)).unsqueeze(-1)
-    new_pos = torch.where(impact.unsqueeze(-1), target_pos, missile_pos + advance)
-    new_pos = torch.where(guided.unsqueeze(-1), new_pos, missile_pos)
+    # fraction of the way to the target flown this step: all of it on impact, none unguided
+    frac = torch.where(impact, 1.0, step_length / dist.clamp_min(1e-6)) * guided
+    new_pos = missile_pos + to_target * frac.unsqueeze(-1)
     kill = impact & (u < kill_prob)
     uav_killed = torch.zeros_like(uav_alive, dtype=torch.float32).scatter_add_(
         1, flat_target, kill.view(b, f * s).float()
