@@ -2,7 +2,7 @@
 
 This is the engine under :class:`uavswarm.replay.RewardTDPrioritizedSampler`: eq. 23 needs the
 rank of every stored item by TD priority and by reward priority after every priority update,
-and a full re-sort per training step costs about 11x TorchRL's segment-tree PER. Here a batch
+and a full re-sort per training step costs about 25x TorchRL's segment-tree PER. Here a batch
 of ``K`` changed slots costs ``O(N)`` cheap sequential tensor passes (a bincount/cumsum over
 ranks and one gather) plus ``O(K log N)`` searches, with no sort of the ``N`` items.
 

@@ -35,6 +35,11 @@ class RewardTDReplayBuffer(TensorDictReplayBuffer):
         **kwargs: as for ``TensorDictReplayBuffer`` (``storage``, ``sampler``, ``writer``,
             ``batch_size``, ``generator``, ...).
 
+    With :class:`RewardTDPrioritizedSampler`, :meth:`extend` gives written items that carry a
+    priority key that TD priority (others get the sampler's default), and
+    :meth:`update_tensordict_priority` reads ``"index"`` and the priority key(s) of a sampled
+    batch after a loss wrote them; a batch without any priority key is ignored.
+
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict

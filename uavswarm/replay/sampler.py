@@ -8,8 +8,10 @@ priority ``r + ε`` (eq. 22) — combines the ranks (eq. 23), turns them into pr
 ``(1/rank_C)^η`` (eq. 24) and probabilities (eq. 25), and zeroes the probability of any item
 sampled more than ``ψ`` times (eq. 26). Rewards are read from the stored data when items are
 written; TD errors arrive through ``update_priority`` exactly as for TorchRL's PER. The ranks
-are exact after every update and maintained incrementally (see :mod:`uavswarm.replay._ranks`),
-so a sample + update cycle costs about what TorchRL's C++ segment tree costs.
+are exact after every update and maintained incrementally (see :mod:`uavswarm.replay._ranks`):
+a sample + update cycle costs ``O(n)`` vectorized passes plus ``O(B log n)`` instead of a full
+sort (measured figures against TorchRL's C++ PER: ``docs/replay.md``); ``refresh_every`` trades
+a bounded delay of the TD updates for speed.
 """
 
 from __future__ import annotations
