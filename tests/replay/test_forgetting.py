@@ -87,3 +87,26 @@ def test_rewritten_slot_starts_with_count_zero(make_td):
     rb.extend(make_td(torch.zeros(1)))  # round robin: overwrites slot 0
     sampler.probabilities(rb.storage)
     assert sampler.ranks()["count"][0] == 0 and sampler.ranks()["count"][1] > 0
+
+
+def test_weights_stay_normalized_when_the_least_likely_item_is_forgotten(make_td):
+    """If the reference item of the importance weights (lowest p) is forgotten, the weights are
+    re-referenced to the new lowest-p sampleable item: max weight is 1 again."""
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+
+    n = 5
+    sampler = RewardTDPrioritizedSampler(n, psi=0, beta=1.0, rho=1.0)
+    rb = ReplayBuffer(storage=LazyTensorStorage(n), sampler=sampler, batch_size=1,
+                      generator=torch.Generator().manual_seed(2))
+    rb.extend(make_td(torch.arange(n, dtype=torch.float32)))  # slot 0: lowest reward, lowest p
+    drawn = [int(rb.sample(return_info=True)[1]["index"]) for _ in range(2)]
+    assert drawn == [4, 0]  # with this seed the reference item is forgotten second
+    p = sampler.probabilities()
+    live = p > 0
+    for _ in range(3):
+        _, info = rb.sample(return_info=True)
+        i = int(info["index"])
+        expected = (p[i] / p[live].min()) ** -1.0
+        assert info["priority_weight"].item() == pytest.approx(expected.item(), rel=1e-5)
+        p = sampler.probabilities()
+        live = p > 0

@@ -209,6 +209,7 @@ class RewardTDPrioritizedSampler(Sampler):
         self._total = 0.0
         self._last_block = 0
         self._rank_c_max = math.inf
+        self._p_min_inv = math.inf
         self._dist_valid = False
         self._one = torch.ones(1, dtype=torch.int32, device=dev)
         self._storage_ref: weakref.ref | None = None
@@ -265,14 +266,14 @@ class RewardTDPrioritizedSampler(Sampler):
         index = self._draw(batch_size)
         info: dict[str, torch.Tensor] = {}
         if self.beta is not None:
-            # (p_i / p_min)^-β with p ∝ rank_C^-η: (rank_C(i) / max rank_C)^(η·β).
-            rank_c = torch.add(self._base[index], self._td.rank[index], alpha=1.0 - self.rho)
-            info["priority_weight"] = (rank_c / self._rank_c_max).pow_(self.eta * self.beta)
+            # (p_i / p_min)^-β with p_min = (max rank_C)^-η, the least likely sampleable item.
+            weight = self._p.index_select(0, index).mul_(self._p_min_inv)
+            info["priority_weight"] = weight.pow_(-self.beta)
         self._count.index_add_(0, index, self._one.expand(index.numel()))
         if math.isfinite(self.psi):
-            newly_forgotten = self._count[index] > self.psi
+            newly_forgotten = self._count.index_select(0, index) > self.psi
             if bool(newly_forgotten.any()):
-                self._forget(index[newly_forgotten].unique())
+                self._forget(index[newly_forgotten])
         return index, info
 
     @torch.no_grad()
@@ -457,7 +458,7 @@ class RewardTDPrioritizedSampler(Sampler):
         p = self._p[:hi]
         torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho, out=p)  # rank_C or -inf
         if self.beta is not None:
-            self._rank_c_max = float(p.max())
+            self._set_rank_c_max(float(p.max()))
         if self.eta == 1.0:
             p.reciprocal_()  # -0.0 for -inf: zero mass
         elif self.eta == 0.0:
@@ -469,6 +470,11 @@ class RewardTDPrioritizedSampler(Sampler):
         torch.sum(blocks, 1, dtype=torch.float64, out=self._block_sum[:n_blocks])
         self._update_cdf(n_blocks)
         self._dist_valid = True
+
+    def _set_rank_c_max(self, rank_c_max: float) -> None:
+        self._rank_c_max = rank_c_max
+        # 1 / p_min of the unnormalized P_C = rank_C^-η (the importance weights' reference).
+        self._p_min_inv = rank_c_max**self.eta if math.isfinite(rank_c_max) else math.inf
 
     def _update_cdf(self, n_blocks: int) -> None:
         cdf = self._block_sum[:n_blocks].cumsum(0)
@@ -493,26 +499,27 @@ class RewardTDPrioritizedSampler(Sampler):
         u.sub_(self._block_start.index_select(0, block))  # mass left inside the block
         rows = self._p[: n_blocks * _BLOCK].view(n_blocks, _BLOCK).index_select(0, block)
         within = (rows.cumsum(1, dtype=torch.float64) <= u.unsqueeze(1)).sum(1)
-        over = within >= _BLOCK  # only when rounding put the residual past the block's last item
-        if bool(over.any()):
+        if bool(within.max() >= _BLOCK):  # only when rounding put the residual past the block's last item
+            over = within >= _BLOCK
             positive = (rows[over] > 0).to(torch.int8)
             within[over] = _BLOCK - 1 - positive.flip(1).argmax(1)
-        return block * _BLOCK + within
+        return within.add_(block, alpha=_BLOCK)
 
     def _forget(self, slots: torch.Tensor) -> None:
-        """Give ``slots`` (unique, just past ψ) probability 0 in the cached distribution."""
+        """Give ``slots`` (just past ψ; repeats allowed) probability 0 in the cached distribution."""
         if self.beta is not None:
-            rank_c = torch.add(self._base[slots], self._td.rank[slots], alpha=1.0 - self.rho)
-        self._base[slots] = -math.inf
-        self._p[slots] = 0.0
+            # Was one of them the least likely sampleable item (the weights' reference)?
+            was_min = bool((self._p.index_select(0, slots) * self._p_min_inv <= 1.0 + 1e-5).any())
+        self._base.index_fill_(0, slots, -math.inf)
+        self._p.index_fill_(0, slots, 0.0)
         n_blocks = self._block_cdf.numel()
-        blocks = torch.unique(slots // _BLOCK)
+        blocks = torch.div(slots, _BLOCK, rounding_mode="floor")
         rows = self._p[: n_blocks * _BLOCK].view(n_blocks, _BLOCK).index_select(0, blocks)
-        self._block_sum[blocks] = rows.sum(1, dtype=torch.float64)
+        self._block_sum.index_copy_(0, blocks, rows.sum(1, dtype=torch.float64))
         self._update_cdf(n_blocks)
-        if self.beta is not None and bool((rank_c >= self._rank_c_max).any()):
+        if self.beta is not None and was_min:
             hi = self._td.hi
-            self._rank_c_max = float(torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho).max())
+            self._set_rank_c_max(float(torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho).max()))
 
     def _live_mask(self) -> torch.Tensor:
         hi = self._td.hi
