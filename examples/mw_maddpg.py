@@ -95,12 +95,21 @@ BUDGETS: dict[str, dict[str, Any] | None] = {
 
 
 # ---------------------------------------------------------------------------- options
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows defaults, except unset (``None``) ones whose help says what happens instead."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False:
+            return action.help
+        return super()._get_help_string(action)
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="mw_maddpg.py",
         description="Meta-train MW-MADDPG and MAML-MADDPG, train MADDPG, meta-test all three on "
         "test-1/test-2 and compare them with the paper's Table 4.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     p.add_argument("--recipe-mw", default=str(ROOT / "recipes" / "mw_maddpg.toml"),
                    help="MW-MADDPG recipe (a MetaRecipeConfig TOML); its [meta_test] table sets the "
@@ -120,11 +129,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="few-shot adaptation frames per test scenario, the same for every method "
                    "(0: zero-shot; overrides the budget)")
     p.add_argument("--pretrain-frames", type=int, default=None,
-                   help="MADDPG training frames on train-1+train-2 (default: the frames MW-MADDPG's "
+                   help="MADDPG training frames on train-1+train-2 (unset: the frames MW-MADDPG's "
                    "meta-training collects)")
     p.add_argument("--max-steps", type=int, default=None,
-                   help="battle length of every env (default: the budget's; the scenarios' 150 steps "
-                   "except for --budget test)")
+                   help="battle length of every env (unset: the budget's, i.e. the scenarios' 150 steps "
+                   "except 20 for --budget test)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds to run (mean ± std over them)")
     p.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:N")
     p.add_argument("--threads", type=int, default=1,
