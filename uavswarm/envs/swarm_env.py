@@ -30,10 +30,9 @@ from uavswarm.scenario import (
     BattleState,
     ScenarioConfig,
     battle_step,
-    global_state,
     initial_state,
     n_random,
-    observe,
+    observe_and_state,
     scenario_config,
     scripted_policy,
 )
@@ -100,7 +99,7 @@ def fused_step(
     n_alive = outcome["alive_before"].sum(-1).clamp_min(1)
     return_step = outcome["team_reward"] + outcome["shaping"].sum(-1) / n_alive
     return (
-        state, observe(state, const), global_state(state, const), outcome["reward"],
+        state, *observe_and_state(state, const), outcome["reward"],
         outcome["terminated"], outcome["truncated"], return_step, _episode_stats(state),
     )
 
@@ -284,8 +283,8 @@ class SwarmEnv(EnvBase):
 
     def _output(self, state: BattleState, terminated: torch.Tensor, truncated: torch.Tensor) -> TensorDictBase:
         """The reset output: observations of ``state`` with the given flags, no reward."""
-        obs = observe(state, self.const)
-        return self._output_td(obs, global_state(state, self.const), state.uav_alive, terminated, truncated,
+        obs, gstate = observe_and_state(state, self.const)
+        return self._output_td(obs, gstate, state.uav_alive, terminated, truncated,
                                _episode_stats(state), None)
 
     def _output_td(

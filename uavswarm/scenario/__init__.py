@@ -18,7 +18,7 @@ from uavswarm.scenario.config import (
     ScenarioConfig,
     scenario_config,
 )
-from uavswarm.scenario.observe import OBS_DIM, STATE_DIM, global_state, observe
+from uavswarm.scenario.observe import OBS_DIM, STATE_DIM, global_state, observe, observe_and_state
 from uavswarm.scenario.scripted import scripted_policy
 from uavswarm.scenario.state import BattleConstants, BattleState, draw_layout, initial_state, sample_layout
 from uavswarm.scenario.step import battle_step, n_random, random_layout
@@ -26,6 +26,6 @@ from uavswarm.scenario.step import battle_step, n_random, random_layout
 __all__ = [
     "N_ATTACK", "N_DETECT", "N_FIRE_UNITS", "N_TARGETS", "N_UAV", "SCENARIO_NAMES", "TARGET_NAMES",
     "ScenarioConfig", "scenario_config", "BattleConstants", "BattleState", "draw_layout",
-    "initial_state", "sample_layout", "battle_step", "n_random", "random_layout", "observe", "global_state",
+    "initial_state", "sample_layout", "battle_step", "n_random", "random_layout", "observe", "global_state", "observe_and_state",
     "OBS_DIM", "STATE_DIM", "scripted_policy",
 ]

@@ -120,8 +120,10 @@ class BattleConstants:
     airport: torch.Tensor  # (2,)
     fire_units: torch.Tensor  # (F, 2)
     other_index: torch.Tensor  # (U, U-1) indices j != i, ascending
-    lower_other: torch.Tensor  # (U, U-1) bool, k < i: other k of UAV i is UAV k (else k + 1)
     other_feature_index: torch.Tensor  # (U·(U-1)·9,) flat feature indices of the others of each UAV
+    other_pair_index: torch.Tensor  # (U·(U-1),) flat (i, j) indices into a (U, U) table, j != i
+    self_index: torch.Tensor  # (U·(U-1),) the i of each of those pairs
+    observer_range: torch.Tensor  # (U·(U-1),) detection range of that i
 
     @classmethod
     def from_config(cls, cfg: ScenarioConfig, device: torch.device | str = "cpu") -> "BattleConstants":
@@ -141,9 +143,11 @@ class BattleConstants:
             airport=torch.tensor(cfg.airport, **f32),
             fire_units=torch.tensor(cfg.fire_units, **f32),
             other_index=other,
-            lower_other=other == torch.arange(N_UAV - 1, device=device),
             # 9 = OTHER_DIM of uavswarm.scenario.observe (not imported: observe imports this module)
             other_feature_index=(other.unsqueeze(-1) * 9 + torch.arange(9, device=device)).reshape(-1),
+            other_pair_index=(torch.arange(N_UAV, device=device).unsqueeze(-1) * N_UAV + other).reshape(-1),
+            self_index=torch.arange(N_UAV, device=device).repeat_interleave(N_UAV - 1),
+            observer_range=uav_range.repeat_interleave(N_UAV - 1),
         )
 
 

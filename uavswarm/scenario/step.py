@@ -139,7 +139,7 @@ def battle_step(
 
     # 4. blue early warning and radar timing; 5. SAMs in flight; 6. new launches
     alerted = blue_alert(state.fire_unit_alerted, uav_fu_dist, alive0, cfg.alert_range)
-    fu_uav_dist = uav_fu_dist.transpose(1, 2)  # (B, F, U)
+    fu_uav_dist = uav_fu_dist.transpose(1, 2).contiguous()  # (B, F, U); contiguous: reductions over U
     flights = advance_sam_missiles(
         state.missile_pos, state.missile_target, state.missile_active, state.missile_age,
         radar_destroyed, fu_pos, pos, alive0, uniforms[:, cols["sam_kill"]].view(b, N_FIRE_UNITS, -1),
