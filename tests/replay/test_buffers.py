@@ -220,3 +220,33 @@ def test_reward_key_missing_is_a_clear_error():
     rb.extend(TensorDict({"reward": torch.zeros(4)}, [4]))
     with pytest.raises(KeyError, match=r"\('next', 'reward'\)"):
         rb.sample()
+
+
+def test_add_single_items_empty_and_refill():
+    """RewardTDReplayBuffer.add (one transition at a time), rb.empty() and writing again: the
+    sampler follows the storage (no stale slots after empty())."""
+    sampler = RewardTDPrioritizedSampler(4, psi=np.inf)
+    rb = RewardTDReplayBuffer(storage=LazyTensorStorage(4), sampler=sampler, batch_size=2)
+    for r in (0.0, 1.0, 2.0):
+        rb.add(TensorDict({"reward": torch.tensor(r)}, []))
+    assert sampler.priorities()["reward"].tolist() == pytest.approx([1e-4, 1.0001, 2.0001])
+    rb.empty()
+    assert sampler.probabilities().numel() == 0
+    rb.extend(TensorDict({"reward": torch.tensor([5.0, 6.0])}, [2]))
+    assert rb.sample(return_info=True)[1]["index"].max() <= 1
+    assert sampler.ranks()["rank_reward"].tolist() == [2, 1]
+
+
+def test_sampler_pickles_without_its_storage_reference():
+    """The sampler pickles (multiprocessing, deepcopy) although it keeps a weak reference to the
+    storage; the copy draws the same distribution."""
+    import copy
+    import pickle
+
+    sampler = RewardTDPrioritizedSampler(8, psi=np.inf)
+    rb = ReplayBuffer(storage=LazyTensorStorage(8), sampler=sampler, batch_size=2)
+    rb.extend(TensorDict({"reward": torch.arange(8.0)}, [8]))
+    p = sampler.probabilities()
+    clone = pickle.loads(pickle.dumps(sampler))
+    torch.testing.assert_close(clone.probabilities(), p)
+    torch.testing.assert_close(copy.deepcopy(sampler).probabilities(), p)
