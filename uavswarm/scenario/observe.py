@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import torch
 
-from uavswarm.scenario.config import N_ATTACK, N_DETECT, N_FIRE_UNITS, N_UAV
+from uavswarm.scenario.config import N_DETECT, N_FIRE_UNITS, N_UAV
 from uavswarm.scenario.state import BattleConstants, BattleState
 
 __all__ = ["observe", "global_state", "observe_and_state", "OWN_DIM", "OTHER_DIM", "FIRE_UNIT_DIM", "OBS_DIM", "STATE_DIM"]
