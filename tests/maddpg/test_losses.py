@@ -160,6 +160,24 @@ def test_dead_uavs_are_masked():
     assert learner.loss(td3)["loss_value_detect"] > out_masked["loss_value_detect"] * 10
 
 
+def test_dead_uavs_do_not_set_priorities():
+    """A destroyed UAV's |δ| is 0, so a huge error on it leaves the transition's priority alone."""
+    learner = make_learner()
+    td = make_batch(16)
+    td["detect", "alive"][:, 0] = False
+    a = td.clone()
+    learner.loss(a)
+    assert (a["detect", "td_error"][:, 0] == 0).all()
+    b = td.clone()
+    b["next", "detect", "reward"][:, 0] += 1e4
+    learner.loss(b)
+    torch.testing.assert_close(b["td_error"], a["td_error"])
+    c = td.clone()
+    c["next", "detect", "reward"][:, 1] += 1e4
+    learner.loss(c)
+    assert (c["td_error"] > 1e3).all()
+
+
 def test_priority_weights_scale_losses():
     """With a root priority_weight, loss_value is the weighted mean of per-UAV errors."""
     learner = make_learner()

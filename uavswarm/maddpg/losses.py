@@ -12,7 +12,8 @@ group, keyed by nested keys (``(group, "state_action_value")``, ``(group, "rewar
 * **Actor loss** (eq. 11/13): as in ``DDPGLoss`` — this group's action comes from its current
   actor, the other groups' actions from the sampled transition, the critic is detached.
 * **Priorities**: ``(group, "td_error")`` holds ``|δ|`` per UAV (eq. 21 uses ``|δ|``;
-  ``DDPGLoss`` writes ``δ²``, which ranks the same but weights PER differently).
+  ``DDPGLoss`` writes ``δ²``, which ranks the same but weights PER differently); destroyed
+  UAVs (masked out of the losses) get ``0``, so their untrained values never set a priority.
 * **Functional parameters**: both losses accept explicit actor/critic parameters
   (``TensorDict.from_module`` layout) so the meta-trainer can differentiate through adapted
   parameters ``ξ'``.
@@ -137,6 +138,11 @@ class MADDPGGroupLoss(DDPGLoss):
         target_value = self.value_estimator.value_estimate(tensordict, next_value=next_value).squeeze(-1)
         loss_value = distance_loss(pred_val, target_value, loss_function=self.loss_function)
         td_error = (pred_val - target_value).detach().abs()  # (B, n), |δ| as in eq. 21
+        if self.loss_mask_key is not None:
+            # A destroyed UAV's untrained (masked) Q must not set the transition's priority.
+            alive = tensordict.get(self.loss_mask_key, None)
+            if alive is not None:
+                td_error = torch.where(alive.reshape(td_error.shape), td_error, torch.zeros_like(td_error))
         tensordict.set(self.tensor_keys.priority, td_error.unsqueeze(-1))
         metadata = {
             "pred_value": pred_val.detach().mean(),
