@@ -109,24 +109,40 @@ class MADDPGGroupLoss(DDPGLoss):
         return None
 
     @torch.no_grad()
-    def target_next_value(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """``Q'_i(s', μ'_1(o'_1), …, μ'_N(o'_N))`` for this group's UAVs, ``(B, n_group, 1)``."""
+    def next_target_actions(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """A shallow copy of ``tensordict["next"]`` with every group's *target* action ``μ'_g(o'_g)``."""
         next_td = tensordict.get("next").copy()
         for peer in self._peers.values():
             with peer.target_actor_network_params.to_module(peer.actor_network, preserve_module_state=False):
                 peer.actor_network(next_td)  # writes (peer_group, "action") under "next"
+        return next_td
+
+    @torch.no_grad()
+    def target_next_value(self, tensordict: TensorDictBase, next_td: TensorDictBase | None = None) -> torch.Tensor:
+        """``Q'_i(s', μ'_1(o'_1), …, μ'_N(o'_N))`` for this group's UAVs, ``(B, n_group, 1)``.
+
+        Args:
+            tensordict: the joint minibatch.
+            next_td: the output of :meth:`next_target_actions` when the caller has it already
+                (it is the same for every group; :class:`MADDPGLoss` computes it once).
+        """
+        next_td = (self.next_target_actions(tensordict) if next_td is None else next_td).copy()
         with self.target_value_network_params.to_module(self.value_network, preserve_module_state=False):
             self.value_network(next_td)
         return next_td.get(self.tensor_keys.state_action_value)
 
     def loss_value(
-        self, tensordict: TensorDictBase, value_params: TensorDictBase | None = None
+        self,
+        tensordict: TensorDictBase,
+        value_params: TensorDictBase | None = None,
+        next_td: TensorDictBase | None = None,
     ) -> tuple[torch.Tensor, dict]:
         """Critic regression ``(Q_i(s, a) - y_i)²`` (Algorithm 2 lines 17–18, 35–36).
 
         Args:
             tensordict: joint minibatch; ``(group, "td_error")`` = ``|δ|`` is written into it.
             value_params: critic parameters to use instead of the module's own.
+            next_td: precomputed :meth:`next_target_actions` (optional).
         """
         weights = self._maybe_get_priority_weight(tensordict)
         td_copy = tensordict.select(*self.value_network.in_keys, strict=False).detach()
@@ -134,7 +150,7 @@ class MADDPGGroupLoss(DDPGLoss):
         with params.to_module(self.value_network, preserve_module_state=False):
             self.value_network(td_copy)
         pred_val = td_copy.get(self.tensor_keys.state_action_value).squeeze(-1)  # (B, n)
-        next_value = self.target_next_value(tensordict)  # (B, n, 1)
+        next_value = self.target_next_value(tensordict, next_td)  # (B, n, 1)
         target_value = self.value_estimator.value_estimate(tensordict, next_value=next_value).squeeze(-1)
         loss_value = distance_loss(pred_val, target_value, loss_function=self.loss_function)
         td_error = (pred_val - target_value).detach().abs()  # (B, n), |δ| as in eq. 21
@@ -248,13 +264,15 @@ class MADDPGLoss(nn.Module):
         weight = tensordict.get("priority_weight", None)
         out = {}
         td_errors = []
+        # The next joint target action is the same for every group's target: compute it once.
+        next_td = self.group_losses[self.groups[0]].next_target_actions(tensordict)
         for g, loss in self.group_losses.items():
             if weight is not None:
                 n = tensordict.get((g, "observation")).shape[-2]
                 tensordict.set((g, "priority_weight"), weight.reshape(-1, 1).expand(weight.shape[0], n))
             a_params = params.get(("actor", g)) if params is not None else None
             v_params = params.get(("critic", g)) if params is not None else None
-            loss_value, meta = loss.loss_value(tensordict, value_params=v_params)
+            loss_value, meta = loss.loss_value(tensordict, value_params=v_params, next_td=next_td)
             loss_actor, _ = loss.loss_actor(tensordict, actor_params=a_params, value_params=v_params)
             out[f"loss_actor_{g}"] = loss_actor
             out[f"loss_value_{g}"] = loss_value
