@@ -40,7 +40,9 @@ def env_fn(num_envs: int, seed: int):
 def test_smoke_training_run_logs_and_learns_something(tmp_path):
     """A short run: counters add up, every update sends TD errors to the Reward-TD sampler,
     the CSV logger holds finite losses, success rate and frames/s, networks changed."""
-    trainer = MADDPGTrainer(small_recipe(), output_dir=tmp_path, env_fn=env_fn)
+    recipe = small_recipe()
+    recipe = recipe.replace(train=recipe.train.replace(eval_every=3, eval_battles=8))
+    trainer = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn)
     before = {k: v.clone() for k, v in trainer.learner.actors.state_dict().items()}
     metrics = trainer.train(progress=False)
     assert trainer.frames == 192 and trainer.iterations == 6
@@ -57,6 +59,9 @@ def test_smoke_training_run_logs_and_learns_something(tmp_path):
     rows = list(csv.reader(open(tmp_path / "scalars" / "loss" / "loss_value.csv")))
     assert len(rows) == 6 and all(torch.isfinite(torch.tensor(float(r[1]))) for r in rows)
     assert (tmp_path / "scalars" / "train" / "success_rate.csv").is_file()
+    evals = list(csv.reader(open(tmp_path / "scalars" / "eval" / "success_rate.csv")))
+    assert [int(r[0]) for r in evals] == [96, 192]  # every 3 iterations, at step = frames
+    assert 0.0 <= metrics["eval/success_rate"] <= 100.0 and "eval/reward_std" in metrics
     assert (tmp_path / "checkpoints" / "LATEST").is_file()
 
 
