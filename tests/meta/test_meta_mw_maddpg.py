@@ -265,3 +265,25 @@ def test_docstring_examples_of_the_maddpg_layer_run(module_name):
 
     result = doctest.testmod(importlib.import_module(module_name), optionflags=doctest.ELLIPSIS, extraglobs={"torch": torch})
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_meta_test_starts_from_xi_evaluates_the_cold_start_and_adapts(tmp_path):
+    """meta_test: the cold-start metrics are ξ's own, the curve has one point per eval_every batches, ξ's copy is trained."""
+    from uavswarm.maddpg.evaluation import evaluate
+    from uavswarm.meta.meta_test import meta_test
+    from uavswarm.scenario import scenario_config
+
+    recipe = tiny_recipe(meta_test={"frames": 64, "num_envs": 4, "frames_per_batch": 16, "warmup_frames": 16,
+                                    "eval_every": 2, "eval_battles": 2}, maddpg={"updates_per_batch": 2})
+    recipe = recipe.replace(max_steps=12)
+    trainer = MetaMADDPGTrainer(recipe, output_dir=tmp_path)
+    xi = trainer.initialization()
+    res = meta_test(xi, recipe, "test-2", seed=0)
+    assert [f for f, _ in res.curve] == [0, 32, 64] and res.frames == 64
+    direct = evaluate(trainer.learner.policy, scenario_config("test-2", max_steps=12), num_battles=2, seed=recipe.meta_test.eval_seed)
+    assert res.before.as_dict() == direct.as_dict()
+    adapted = res.trainer.learner
+    assert adapted.num_updates > 0
+    assert not same(leaves(adapted.actors), {k: v for k, v in leaves(trainer.learner.actors).items()})
+    zero_shot = meta_test(xi, recipe, "test-2", frames=0)
+    assert len(zero_shot.curve) == 1 and zero_shot.after is zero_shot.before
