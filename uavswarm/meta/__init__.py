@@ -7,7 +7,8 @@ adaptation (``TensorDict.from_module`` / ``to_module``) and the weighted meta-ob
 so the MADDPG pieces (or any other TorchRL loss) plug in from a recipe.
 :class:`MetaMADDPGTrainer` (:mod:`uavswarm.meta.mw_maddpg`) is that recipe for the battle:
 MW-MADDPG, or MAML-MADDPG with uniform weights, over layouts of the task distribution
-(:mod:`uavswarm.meta.tasks`). See ``docs/meta.md``.
+(:mod:`uavswarm.meta.tasks`); :func:`meta_test` starts MADDPG from a learned ξ on a test
+scenario and :func:`pretrain_maddpg` is the no-meta-learning baseline. See ``docs/meta.md``.
 """
 
 from uavswarm.meta.config import (
@@ -17,8 +18,10 @@ from uavswarm.meta.config import (
     MetaTrainerConfig,
     MetaWeightsConfig,
     TaskConfig,
+    load_meta_recipe,
 )
 from uavswarm.meta.functional import adapt, functional_call, inner_step, params_of, total_loss, weighted_meta_loss
+from uavswarm.meta.meta_test import MetaTestResult, meta_test, pretrain_maddpg
 from uavswarm.meta.mw_maddpg import MetaMADDPGTrainer, load_initialization
 from uavswarm.meta.tasks import LayoutTaskSampler, ScenarioTasks
 from uavswarm.meta.trainer import MetaTrainer
@@ -29,6 +32,7 @@ __all__ = [
     "MetaMADDPGTrainer",
     "MetaRecipeConfig",
     "MetaTestConfig",
+    "MetaTestResult",
     "MetaTrainConfig",
     "MetaTrainer",
     "MetaTrainerConfig",
@@ -38,7 +42,10 @@ __all__ = [
     "functional_call",
     "inner_step",
     "load_initialization",
+    "load_meta_recipe",
+    "meta_test",
     "params_of",
+    "pretrain_maddpg",
     "ScenarioTasks",
     "TaskConfig",
     "total_loss",
