@@ -12,8 +12,9 @@ Run (VMAS comes with the ``bench`` extra)::
     python benchmarks/env_throughput.py                     # 1, 64, 1024, 4096 battles
     python benchmarks/env_throughput.py --batches 4096 --repeats 3 --threads 2
 
-Wall-clock timings; the best of ``--repeats`` timed runs per cell is reported (the CPU may be
-shared). Target on a 2-core CPU at 4096 battles: >= 1,000,000 agent-steps/s and ratio >= 1.
+Wall-clock timings by default; ``--clock cpu`` times this process's CPU time instead, which
+other processes on a shared CPU disturb much less (use it with ``--threads 1``). The best of
+``--repeats`` timed runs per cell is reported. Target on a 2-core CPU at 4096 battles: >= 1,000,000 agent-steps/s and ratio >= 1.
 """
 
 from __future__ import annotations
@@ -25,9 +26,9 @@ import time
 import torch
 from tqdm import tqdm
 
-from uavswarm.config import Config, ConfigError, check_range
+from uavswarm.config import Config, ConfigError, check_choice, check_range
 from uavswarm.envs import SwarmEnv
-from uavswarm.scenario import N_ATTACK, N_TARGETS, N_UAV, battle_step, global_state, n_random, observe
+from uavswarm.scenario import N_ATTACK, N_TARGETS, N_UAV, battle_step, n_random, observe_and_state
 
 
 @dataclasses.dataclass
@@ -43,6 +44,7 @@ class ThroughputConfig(Config):
         device: device of both environments.
         scenario: SwarmEnv scenario name.
         vmas: also time VMAS ``simple_spread``.
+        clock: ``"wall"`` (``time.perf_counter``) or ``"cpu"`` (``time.process_time``).
     """
 
     batches: tuple[int, ...] = (1, 64, 1024, 4096)
@@ -53,6 +55,7 @@ class ThroughputConfig(Config):
     device: str = "cpu"
     scenario: str = "train-1"
     vmas: bool = True
+    clock: str = "wall"
 
     def check(self) -> None:
         for b in self.batches:
@@ -61,19 +64,21 @@ class ThroughputConfig(Config):
         check_range("min_steps", self.min_steps, 1)
         check_range("repeats", self.repeats, 1)
         check_range("threads", self.threads, 0)
+        check_choice("clock", self.clock, ("wall", "cpu"))
 
 
 def _time_loop(step_fn, cfg: ThroughputConfig) -> float:
     """Best steps/second of ``step_fn`` over ``cfg.repeats`` timed runs (after a warm-up)."""
     for _ in range(3):
         step_fn()
+    clock = time.perf_counter if cfg.clock == "wall" else time.process_time
     best = 0.0
     for _ in range(cfg.repeats):
-        n, start = 0, time.perf_counter()
-        while n < cfg.min_steps or time.perf_counter() - start < cfg.seconds:
+        n, start = 0, clock()
+        while n < cfg.min_steps or clock() - start < cfg.seconds:
             step_fn()
             n += 1
-        best = max(best, n / (time.perf_counter() - start))
+        best = max(best, n / (clock() - start))
     return best
 
 
@@ -102,8 +107,7 @@ def swarm_rate(batch: int, cfg: ThroughputConfig) -> tuple[float, float]:
         choice = torch.randint(0, N_TARGETS, (batch, N_ATTACK), generator=gen, device=dev)
         uniforms = torch.rand((batch, n_random(const)), generator=gen, device=dev)
         state, _ = battle_step(holder["state"], const, turn, accel, choice, uniforms)
-        observe(state, const)
-        global_state(state, const)
+        observe_and_state(state, const)
         holder["state"] = state
 
     pure_rate = _time_loop(pure_step, cfg) * batch * N_UAV
@@ -130,11 +134,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--device", default=defaults.device)
     parser.add_argument("--scenario", default=defaults.scenario)
     parser.add_argument("--no-vmas", action="store_true", help="skip the VMAS reference")
+    parser.add_argument("--clock", default=defaults.clock, help="wall (default) or cpu (this process's CPU time)")
     args = parser.parse_args(argv)
     try:
         cfg = ThroughputConfig(
             batches=tuple(args.batches), seconds=args.seconds, min_steps=args.min_steps, repeats=args.repeats,
-            threads=args.threads, device=args.device, scenario=args.scenario, vmas=not args.no_vmas,
+            threads=args.threads, device=args.device, scenario=args.scenario, vmas=not args.no_vmas, clock=args.clock,
         )
     except ConfigError as err:
         parser.error(str(err))
@@ -152,7 +157,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         ref = vmas_rate(batch, cfg) if cfg.vmas else float("nan")
         rows.append({"batch": batch, "ours": ours, "pure": pure, "vmas": ref, "ratio": ours / ref})
     print(f"\nSwarmEnv({cfg.scenario!r}) vs VMAS simple_spread, device={cfg.device}, "
-          f"torch threads={torch.get_num_threads()}, random actions, agent-steps/s (best of {cfg.repeats})\n")
+          f"torch threads={torch.get_num_threads()}, random actions, agent-steps per {cfg.clock}-clock second "
+          f"(best of {cfg.repeats})\n")
     print("| battles | SwarmEnv (TorchRL) | battle_step only | VMAS simple_spread (TorchRL) | ratio ours/VMAS |")
     print("|---:|---:|---:|---:|---:|")
     for r in rows:
