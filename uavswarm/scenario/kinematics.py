@@ -68,7 +68,7 @@ def move_uavs(
     step = (new_speed * dt).unsqueeze(-1) * torch.stack((new_heading.cos(), new_heading.sin()), -1)
     new_pos = (pos + step).clamp(0.0, map_size)  # (B, U, 2)
     keep = ~alive
-    new_pos = torch.where(keep.unsqueeze(-1), pos, new_pos)
+    new_pos = torch.where(keep.unsqueeze(-1), pos, new_pos)  # (B, U, 2)
     new_heading = torch.where(keep, heading, new_heading)
     new_speed = torch.where(keep, speed, new_speed)
     return new_pos, new_heading, new_speed

@@ -88,7 +88,9 @@ def shaping_distance(
     """
     if uav_fu_dist is None:
         uav_fu_dist = torch.cdist(uav_pos, fire_unit_pos, compute_mode="donot_use_mm_for_euclid_dist")  # (B, U, F)
-    d_fu = torch.where(fire_unit_counts.unsqueeze(1), uav_fu_dist, float("inf")).amin(-1)
+    # units outside the target set get a huge distance (cheaper than a broadcast where on CPU)
+    penalty = (~fire_unit_counts).to(uav_fu_dist.dtype).mul_(1e9).unsqueeze(1)  # (B, 1, F)
+    d_fu = (uav_fu_dist + penalty).amin(-1)
     d_cp = torch.hypot(uav_pos[..., 0] - command_post_pos[:, 0:1], uav_pos[..., 1] - command_post_pos[:, 1:2])  # (B, U)
     return torch.where(fire_unit_counts.any(-1, keepdim=True), d_fu, d_cp)
 

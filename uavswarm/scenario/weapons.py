@@ -151,7 +151,11 @@ def launch_sam_missiles(
     free = ~missile_active
     rank = free.long().cumsum(-1)  # (B, F, S): 1-based rank among free slots
     new = free & (rank <= n_launch.unsqueeze(-1))
-    missile_pos = torch.where(new.unsqueeze(-1), fire_unit_pos.unsqueeze(2), missile_pos)
+    # per coordinate: a where broadcasting (B, F, S, 1) against (B, F, 1, 2) is ~2x slower on CPU
+    launched_pos = torch.empty_like(missile_pos)
+    for k in range(2):  # the x and y coordinates
+        torch.where(new, fire_unit_pos[..., k : k + 1], missile_pos[..., k], out=launched_pos[..., k])
+    missile_pos = launched_pos
     missile_target = torch.where(new, target.unsqueeze(-1), missile_target)
     missile_age = torch.where(new, 0, missile_age)
     return missile_pos, missile_target, missile_active | new, missile_age
