@@ -98,13 +98,8 @@ def observe_and_state(state: BattleState, const: BattleConstants) -> tuple[torch
     feat[..., 1:6] = obs[..., 0:5]
     feat[..., 6:9] = state.uav_last_action
     others = torch.index_select(feat.view(b, N_UAV * OTHER_DIM), 1, const.other_feature_index)
-    torch.mul(
-        others.view(b, N_UAV, N_UAV - 1, OTHER_DIM),
-        visible.view(b, N_UAV, N_UAV - 1, 1),
-        out=obs[..., OWN_DIM + STRATEGIC_DIM : OBS_DIM - N_FIRE_UNITS * FIRE_UNIT_DIM].view(
-            b, N_UAV, N_UAV - 1, OTHER_DIM
-        ),
-    )
+    others = others.view(b, N_UAV * (N_UAV - 1), OTHER_DIM).mul_(visible.unsqueeze(-1))  # masked in place
+    obs[..., OWN_DIM + STRATEGIC_DIM : OBS_DIM - N_FIRE_UNITS * FIRE_UNIT_DIM] = others.view(b, N_UAV, -1)
 
     # the fire units from the shared red picture, all zeros for units red has not located
     known = state.fire_unit_known
