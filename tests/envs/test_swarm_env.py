@@ -199,6 +199,19 @@ def test_sample_task_pins_one_layout():
     assert SwarmEnv(task, max_steps=40).scenario.max_steps == 40
 
 
+def test_set_scenario_restarts_every_battle_under_the_new_rules():
+    """set_scenario applies at once to every battle, even when the state's shapes change
+    (another number of SAM guidance channels), and the env keeps passing its specs."""
+    env = SwarmEnv("train-1", num_envs=3, seed=0)
+    env.rollout(5, policy=env.scripted_action)
+    env.set_scenario("test-2", sam_max_in_flight=2)
+    assert env.battle_state.missile_active.shape == (3, 3, 2) and (env.battle_state.step == 0).all()
+    torch.testing.assert_close(env.battle_state.command_post_pos, torch.tensor([[185.0, 50.0]] * 3))
+    td = env.rollout(5, policy=env.scripted_action)
+    assert td["next", "state"].shape == (3, 5, STATE_DIM)
+    check_env_specs(env, seed=0)
+
+
 def test_named_scenarios_differ_in_blue_layout_only():
     """The four named scenarios share the red start and every rule number; they differ in the
     command post and SAM positions."""

@@ -174,10 +174,10 @@ class SwarmEnv(EnvBase):
         return self._cfg
 
     def set_scenario(self, scenario: str | ScenarioConfig, **overrides) -> None:
-        """Switch to another scenario or task (same specs); it applies from the next reset.
+        """Switch to another scenario or task (same specs): every battle restarts under it.
 
-        Rule numbers change at once; battles in progress keep their blue layout until they
-        are reset, so call :meth:`reset` (a collector's ``reset()``) after switching.
+        The battles are re-initialized at once (the old ones are abandoned, not finished);
+        call :meth:`reset` (or a collector's ``reset()``) for the first observation.
 
         Args:
             scenario: a name or a :class:`~uavswarm.scenario.ScenarioConfig`.
@@ -191,6 +191,8 @@ class SwarmEnv(EnvBase):
             True
         """
         self._set_scenario(scenario_config(scenario, **overrides))
+        self.battle_state = initial_state(self.const, self.num_envs, self._generator)
+        self._episode_return = torch.zeros(self.num_envs, device=self.device)
 
     def _set_scenario(self, cfg: ScenarioConfig) -> None:
         self._cfg = cfg
