@@ -118,7 +118,10 @@ def battle_step(
         dt=cfg.dt, max_turn_rate=cfg.max_turn_rate, max_accel=cfg.max_accel,
         v_min=cfg.v_min, v_max=cfg.v_max, map_size=cfg.map_size,
     )
-    uav_fu_dist = pairwise_distance(pos, fu_pos)  # (B, U, F)
+    # stored (B, F, U): the reductions over UAVs (sensing, alert, blue's targeting) then run
+    # over contiguous memory; uav_fu_dist is the same data seen as (B, U, F)
+    fu_uav_dist = pairwise_distance(fu_pos, pos)  # (B, F, U)
+    uav_fu_dist = fu_uav_dist.transpose(1, 2)  # (B, U, F) view
 
     # 2. shared red picture (radars emitting since the last step)
     radar_on0 = state.radar_on
@@ -139,7 +142,6 @@ def battle_step(
 
     # 4. blue early warning and radar timing; 5. SAMs in flight; 6. new launches
     alerted = blue_alert(state.fire_unit_alerted, uav_fu_dist, alive0, cfg.alert_range)
-    fu_uav_dist = uav_fu_dist.transpose(1, 2).contiguous()  # (B, F, U); contiguous: reductions over U
     flights = advance_sam_missiles(
         state.missile_pos, state.missile_target, state.missile_active, state.missile_age,
         radar_destroyed, fu_pos, pos, alive0, uniforms[:, cols["sam_kill"]].view(b, N_FIRE_UNITS, -1),
