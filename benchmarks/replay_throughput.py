@@ -101,20 +101,29 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser.add_argument("--batch", type=int, default=1024, help="batch size per cycle (default 1024)")
     parser.add_argument("--cycles", type=int, default=100, help="cycles per timing run (default 100)")
     parser.add_argument("--repeats", type=int, default=7, help="interleaved timing runs; median reported (default 7)")
-    parser.add_argument("--refresh-every", type=int, default=4, help="staleness bound of the stale contender (default 4)")
+    parser.add_argument(
+        "--refresh-every", type=int, nargs="+", default=[16],
+        help="staleness bound(s) k of the bounded-staleness contender(s), one contender per value (default 16)",
+    )
     parser.add_argument("--device", default="cpu", help="storage and sampler device (default cpu)")
     parser.add_argument("--naive", action="store_true", help="also time a naive full re-sort per cycle")
+    parser.add_argument("--no-exact", action="store_true", help="skip the exact contenders (quick k sweeps)")
     args = parser.parse_args(argv)
 
     n, dev = args.capacity, args.device
     exact = RewardTDPrioritizedSampler(n, psi=10, beta=0.4, device=dev)
-    specs = [
+    specs = [] if args.no_exact else [
         ("reward-TD exact, psi=10", exact, True),
         ("reward-TD exact, psi=inf", RewardTDPrioritizedSampler(n, psi=float("inf"), beta=0.4, device=dev), True),
-        (
-            f"reward-TD refresh_every={args.refresh_every}, psi=10",
-            RewardTDPrioritizedSampler(n, psi=10, beta=0.4, refresh_every=args.refresh_every, device=dev),
-            True,
+    ]
+    specs += [
+        *(
+            (
+                f"reward-TD refresh_every={k}, psi=10",
+                RewardTDPrioritizedSampler(n, psi=10, beta=0.4, refresh_every=k, device=dev),
+                True,
+            )
+            for k in args.refresh_every
         ),
         (PER_NAME, PrioritizedSampler(n, alpha=0.6, beta=0.4), True),
         ("TorchRL RandomSampler (uniform)", RandomSampler(), False),
@@ -141,7 +150,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         ratios[c.name] = cpu / per_cpu
         print(f"| {c.name} | {statistics.median(c.wall):.3f} | {cpu:.3f} | {cpu / per_cpu:.2f} |")
     print(f"reward-TD sampler state: {exact.nbytes_per_slot():.1f} bytes per slot")
-    print(f"ratio ours (exact, psi=10) / TorchRL-PER: {ratios['reward-TD exact, psi=10']:.2f}")
+    if not args.no_exact:
+        print(f"ratio ours (exact, psi=10) / TorchRL-PER: {ratios['reward-TD exact, psi=10']:.2f}")
     return ratios
 
 

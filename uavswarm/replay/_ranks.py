@@ -25,7 +25,33 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["IncrementalRanks", "exact_ranks"]
+__all__ = ["IncrementalRanks", "exact_ranks", "descending_key"]
+
+
+def descending_key(values: torch.Tensor, positive: bool = False) -> torch.Tensor:
+    """An ``int32`` key whose ascending order is the descending order of finite float32 ``values``.
+
+    Equal values get equal keys (``-0.0`` and ``0.0`` included), so ties stay ties. Sorting the
+    key uses torch's integer radix sort (about 9x faster than a float sort of 100k items on CPU).
+
+    Args:
+        values: ``(n,)`` float32 tensor of finite values.
+        positive: the caller guarantees ``values > 0`` (one pass instead of four).
+
+    Returns:
+        ``(n,)`` int32 tensor.
+
+    Examples:
+        >>> v = torch.tensor([0.5, -2.0, 3.0, 0.5, -0.0, 0.0])
+        >>> torch.argsort(descending_key(v), stable=True).tolist()
+        [2, 0, 3, 4, 5, 1]
+    """
+    if positive:  # positive floats order like their bit patterns
+        return values.view(torch.int32).bitwise_not()
+    bits = (values + 0.0).view(torch.int32)  # + 0.0 turns -0.0 into 0.0
+    # IEEE-754: non-negative floats order like their bit patterns; negative ones in reverse.
+    ascending = torch.where(bits < 0, bits ^ 0x7FFFFFFF, bits)
+    return ascending.bitwise_not_()  # ~x = -x - 1: strictly decreasing, no overflow
 
 
 def exact_ranks(values: torch.Tensor) -> torch.Tensor:
@@ -95,6 +121,7 @@ class IncrementalRanks:
             raise ValueError("scratch must be an int32 tensor of at least capacity + 2 elements")
         self._diff = scratch  # the rank map M over old ranks 0..n+1
         self._snapshot = torch.empty(0, dtype=torch.float32, device=self.device)
+        self._snapshot_stale = False  # set by rerank(): the snapshot is rebuilt before the next replace()
         self._added: list[torch.Tensor] = []
         self._removed: list[torch.Tensor] = []
         self._neg_inf = torch.tensor(float("-inf"), device=self.device)
@@ -131,8 +158,45 @@ class IncrementalRanks:
             descending.scatter_(0, pos, values)
             descending = descending.cummin(0).values
         self._snapshot = descending.flip(0)
+        self._snapshot_stale = False
         self._added.clear()
         self._removed.clear()
+
+    @torch.no_grad()
+    def rerank(self, positive: bool = False) -> None:
+        """Recompute every rank from :attr:`values` by one integer radix sort.
+
+        For callers that wrote :attr:`values` directly (the sampler's ``refresh_every > 1``
+        mode): ``O(n)`` passes plus one sort, cheaper than :meth:`replace` once more than a few
+        thousand slots changed. The sorted snapshot is rebuilt lazily, at the next
+        :meth:`replace`.
+
+        Args:
+            positive: the caller guarantees that every stored value is ``> 0`` (a faster key).
+        """
+        hi, n = self.hi, self.n
+        self._added.clear()
+        self._removed.clear()
+        self._snapshot_stale = True
+        if n == 0:
+            return
+        if n == hi:  # every slot below hi is occupied (the usual case)
+            slots, values = None, self.values[:hi]
+        else:
+            slots = self.occupied[:hi].nonzero().squeeze(1)
+            values = self.values.index_select(0, slots)
+        key, order = descending_key(values, positive).sort()
+        # Competition rank = 1 + position of the first item of the item's tie group.
+        first = torch.empty(n, dtype=torch.bool, device=self.device)
+        first[:1] = True
+        torch.ne(key[1:], key[:-1], out=first[1:])
+        position = torch.arange(1, n + 1, dtype=torch.int32, device=self.device)
+        rank = position.masked_fill_(~first, 0).cummax(0).values
+        if slots is None:
+            self.rank[:hi].scatter_(0, order, rank)
+        else:
+            self.rank[:hi].fill_(1)  # dummy rank of the empty slots
+            self.rank.scatter_(0, slots.index_select(0, order), rank)
 
     # -- updates -----------------------------------------------------------------------------
     @torch.no_grad()
@@ -145,6 +209,8 @@ class IncrementalRanks:
         """
         if slots.numel() == 0:
             return
+        if self._snapshot_stale:
+            self._fold()
         new_sorted, order = new_values.sort()
         slots = slots[order]
         was_occupied = self.occupied[slots]

@@ -199,19 +199,23 @@ class RewardTDPrioritizedSampler(Sampler):
         self._pending: list[torch.Tensor] = []  # slots written since the last flush
         self._pending_td: list[tuple[torch.Tensor, torch.Tensor]] = []  # (slots, P_T) not applied
         self._td_calls = 0  # update_priority calls since the last refresh
+        self._positions = torch.zeros(0, dtype=torch.int32, device=dev)
         # The cached distribution: P_C·[m ≤ ψ] per slot, padded to whole blocks, block sums
         # (float64) and their CDF. Drawing = pick a block by its CDF, then an item in the block.
         n_blocks = -(-cap // _BLOCK)
-        self._p = torch.zeros(n_blocks * _BLOCK, dtype=torch.float32, device=dev)
+        # One more all-zero block after the last one: the draw's sentinel.
+        self._p = torch.zeros((n_blocks + 1) * _BLOCK, dtype=torch.float32, device=dev)
         self._block_sum = torch.zeros(n_blocks, dtype=torch.float64, device=dev)
-        self._block_cdf = torch.zeros(0, dtype=torch.float64, device=dev)
-        self._block_start = torch.zeros(0, dtype=torch.float64, device=dev)
+        # Mass before each block: _cum[b] (a leading 0), the block CDF is _cum[1 : n_blocks + 1].
+        self._cum = torch.zeros(n_blocks + 1, dtype=torch.float64, device=dev)
+        self._n_blocks = 0  # blocks covering slots 0..hi-1 in the cached distribution
         self._total = 0.0
-        self._last_block = 0
         self._rank_c_max = math.inf
         self._p_min_inv = math.inf
         self._dist_valid = False
         self._one = torch.ones(1, dtype=torch.int32, device=dev)
+        # refresh_every > 1 with beta: importance weight of every slot, cached with _p.
+        self._w: torch.Tensor | None = None
         self._storage_ref: weakref.ref | None = None
 
     # -- TorchRL Sampler API -------------------------------------------------------------------
@@ -267,13 +271,19 @@ class RewardTDPrioritizedSampler(Sampler):
         info: dict[str, torch.Tensor] = {}
         if self.beta is not None:
             # (p_i / p_min)^-β with p_min = (max rank_C)^-η, the least likely sampleable item.
-            weight = self._p.index_select(0, index).mul_(self._p_min_inv)
-            info["priority_weight"] = weight.pow_(-self.beta)
+            if self._w is not None:
+                weight = self._w.index_select(0, index)
+            else:
+                weight = self._p.index_select(0, index).mul_(self._p_min_inv).pow_(-self.beta)
+            info["priority_weight"] = weight
         self._count.index_add_(0, index, self._one.expand(index.numel()))
         if math.isfinite(self.psi):
-            newly_forgotten = self._count.index_select(0, index) > self.psi
-            if bool(newly_forgotten.any()):
-                self._forget(index[newly_forgotten])
+            count = self._count.index_select(0, index)
+            if int(count.max()) > self.psi:  # one reduction, one sync: did any cross ψ?
+                # The least likely sampleable item has weight 1 (all others less): only if one of
+                # the drawn items is near that can the weights' reference item be forgotten now.
+                maybe_min = self.beta is not None and float(weight.max()) >= self._min_weight_bound
+                self._forget(index.masked_select(count > self.psi), maybe_min)
         return index, info
 
     @torch.no_grad()
@@ -308,35 +318,38 @@ class RewardTDPrioritizedSampler(Sampler):
         index = torch.as_tensor(index, device=self.device)
         if index.dtype.is_floating_point or index.dtype == torch.bool:
             raise TypeError(f"index must hold integer slot indices, got dtype {index.dtype}")
-        index = index.long()
         if index.ndim > 1:
             raise ValueError(f"index must be 1-D slot indices, got shape {tuple(index.shape)}")
-        index = index.reshape(-1)
-        priority = torch.as_tensor(priority, device=self.device).detach().to(torch.float32)
+        index = index.reshape(-1).long()
+        priority = torch.as_tensor(priority, device=self.device).detach()
         if priority.numel() == 1 and index.numel() != 1 or priority.ndim == 0:
-            priority = priority.reshape(1).abs().expand(index.numel())
+            priority = priority.reshape(1).to(torch.float32).abs().expand(index.numel())
         else:
             if priority.shape[0] != index.numel():
                 raise ValueError(
                     f"priority of shape {tuple(priority.shape)} does not match {index.numel()} indices"
                 )
-            priority = priority.abs() if priority.ndim == 1 else priority.reshape(index.numel(), -1).abs().mean(1)
+            if priority.ndim > 1:
+                priority = priority.reshape(index.numel(), -1).to(torch.float32).abs().mean(1)
+            else:
+                priority = priority.to(torch.float32).abs()
         if index.numel() == 0:
             return
-        if not bool(((index >= 0) & (index < self._max_capacity)).all()):
+        low, high = (int(v) for v in torch.aminmax(index))
+        if low < 0:
             keep = index >= 0  # -1 marks "do not update" (TorchRL's MaxValueWriter convention)
             index, priority = index[keep], priority[keep]
             if index.numel() == 0:
                 return
-            if bool((index >= self._max_capacity).any()):
-                raise IndexError(
-                    f"update_priority: slot {int(index.max())} is out of range [0, {self._max_capacity})"
-                )
-        if not bool(self._td.occupied.index_select(0, index).all() & torch.isfinite(priority).all()):
-            if not bool(torch.isfinite(priority).all()):
-                raise ValueError("update_priority: priority contains NaN or inf")
+        if high >= self._max_capacity:
+            raise IndexError(f"update_priority: slot {high} is out of range [0, {self._max_capacity})")
+        # One reduction checks every value for NaN/inf (a non-finite sum triggers the exact check).
+        if not math.isfinite(float(priority.sum())) and not bool(torch.isfinite(priority).all()):
+            raise ValueError("update_priority: priority contains NaN or inf")
+        if self._td.n < self._max_capacity and not bool(self._td.occupied.index_select(0, index).all()):
             empty = index[~self._td.occupied[index]]
             raise IndexError(f"update_priority: slots {empty.tolist()[:8]} hold no data")
+        # Held until the next draw (exact mode) or the refresh (refresh_every > 1).
         self._pending_td.append((index, priority + self.eps))
         self._td_calls += 1
 
@@ -381,7 +394,10 @@ class RewardTDPrioritizedSampler(Sampler):
         }
 
     def priorities(self) -> dict[str, torch.Tensor]:
-        """``P_T = |δ|+ε`` and ``P_r = r+ε`` (float32) of slots ``0..hi-1``, as :meth:`ranks`."""
+        """``P_T = |δ|+ε`` and ``P_r = r+ε`` (float32) of slots ``0..hi-1``.
+
+        As :meth:`ranks`: TD updates that ``refresh_every`` still holds back are not included.
+        """
         self._flush_if_possible(None)
         self._apply_due_td()
         hi = self._td.hi
@@ -421,7 +437,8 @@ class RewardTDPrioritizedSampler(Sampler):
     def nbytes_per_slot(self) -> float:
         """Bytes of sampler state per storage slot (excluding transient per-call buffers)."""
         total = self._td.nbytes() + self._reward.nbytes()
-        for t in (self._scratch, self._count, self._base, self._stamp, self._p, self._block_sum, self._block_cdf):
+        cached = [self._w] if self._w is not None else []
+        for t in (self._scratch, self._count, self._base, self._stamp, self._p, self._block_sum, self._cum, *cached):
             total += t.numel() * t.element_size()
         return total / self._max_capacity
 
@@ -447,9 +464,22 @@ class RewardTDPrioritizedSampler(Sampler):
             index = torch.cat([i for i, _ in self._pending_td])
             value = torch.cat([v for _, v in self._pending_td])
         self._pending_td = []
-        slots, last = _unique_last(index)
-        self._td.replace(slots, value[last])
         self._dist_valid = False
+        if self.refresh_every == 1:
+            slots, last = _unique_last(index)
+            self._td.replace(slots, value[last])
+            return
+        # refresh_every > 1: up to k·B changed slots; writing the values and re-ranking all of
+        # them by one radix sort is cheaper than the incremental update of that many.
+        b = index.numel()
+        if self._positions.numel() < b:
+            self._positions = torch.arange(b, dtype=torch.int32, device=self.device)
+        last = self._scratch[: self._max_capacity]
+        last.scatter_reduce_(0, index, self._positions[:b], reduce="amax", include_self=False)
+        winner = last.index_select(0, index)  # position of each slot's last occurrence
+        self._td.values.index_put_((index,), value.index_select(0, winner))
+        self._td.rerank(positive=True)  # P_T = |δ| + ε > 0
+        self._rebuild_base()  # fold in the items forgotten since the last refresh
 
     def _refresh_distribution(self) -> None:
         """Recompute ``P_C·[m ≤ ψ]`` of every slot (eq. 23–26), the block sums and their CDF."""
@@ -465,11 +495,27 @@ class RewardTDPrioritizedSampler(Sampler):
             p.copy_(p > -math.inf)
         else:
             p.abs_().pow_(-self.eta)  # |-inf|^-η = 0
-        self._p[hi : n_blocks * _BLOCK].zero_()
+        self._p[hi : (n_blocks + 1) * _BLOCK].zero_()  # the last block's tail and the sentinel
         blocks = self._p[: n_blocks * _BLOCK].view(n_blocks, _BLOCK)
         torch.sum(blocks, 1, dtype=torch.float64, out=self._block_sum[:n_blocks])
         self._update_cdf(n_blocks)
+        self._update_weights()
         self._dist_valid = True
+
+    def _update_weights(self) -> None:
+        """``refresh_every > 1``: cache ``(p_i / p_min)^-β`` of every slot (one gather per draw)."""
+        if self.beta is None or self.refresh_every == 1:
+            self._w = None
+            return
+        if self._w is None:
+            self._w = torch.empty_like(self._p)
+        hi = self._td.hi
+        torch.mul(self._p[:hi], self._p_min_inv, out=self._w[:hi]).pow_(-self.beta)
+
+    @property
+    def _min_weight_bound(self) -> float:
+        """A weight below this cannot belong to the least likely item (``p·p_min_inv ≤ 1 + 1e-5``)."""
+        return (1.0 + 2e-5) ** -self.beta
 
     def _set_rank_c_max(self, rank_c_max: float) -> None:
         self._rank_c_max = rank_c_max
@@ -477,49 +523,69 @@ class RewardTDPrioritizedSampler(Sampler):
         self._p_min_inv = rank_c_max**self.eta if math.isfinite(rank_c_max) else math.inf
 
     def _update_cdf(self, n_blocks: int) -> None:
-        cdf = self._block_sum[:n_blocks].cumsum(0)
-        self._block_cdf = cdf
-        # Mass before each block (a leading 0, then the CDF): the draw reads it with one gather.
-        self._block_start = torch.cat([cdf.new_zeros(1), cdf[:-1]])
-        self._total = float(cdf[-1]) if n_blocks else 0.0
-        # The last block with positive mass: u·total may round up to total.
-        self._last_block = int(torch.searchsorted(cdf, cdf[-1:], right=False)) if n_blocks else 0
+        self._n_blocks = n_blocks
+        torch.cumsum(self._block_sum[:n_blocks], 0, out=self._cum[1 : n_blocks + 1])
+        self._total = float(self._cum[n_blocks])
 
     def _draw(self, batch_size: int) -> torch.Tensor:
-        """``batch_size`` i.i.d. slots from the cached distribution (exact inverse CDF)."""
-        n_blocks = self._block_cdf.numel()
+        """``batch_size`` i.i.d. slots from the cached distribution (exact inverse CDF).
+
+        Two levels: the block by a binary search of the block CDF (float64), then the item by
+        a search of the block's float64 running sum. Block ``n_blocks`` is an all-zero sentinel,
+        so no clamping is needed when ``u·total`` rounds up to the total.
+        """
+        n_blocks = self._n_blocks
         rng = self._rng
-        if rng is not None and rng.device != self.device:
-            u = torch.rand(batch_size, generator=rng, dtype=torch.float64, device=rng.device).to(self.device)
-        else:
-            u = torch.rand(batch_size, generator=rng, dtype=torch.float64, device=self.device)
-        u.mul_(self._total)
-        cdf = self._block_cdf
-        block = torch.searchsorted(cdf, u, right=True).clamp_(max=self._last_block)
-        u.sub_(self._block_start.index_select(0, block))  # mass left inside the block
-        rows = self._p[: n_blocks * _BLOCK].view(n_blocks, _BLOCK).index_select(0, block)
-        within = (rows.cumsum(1, dtype=torch.float64) <= u.unsqueeze(1)).sum(1)
-        if bool(within.max() >= _BLOCK):  # only when rounding put the residual past the block's last item
+        dev = rng.device if rng is not None else self.device
+        # uniform_(0, total) computes x·total + 0: bit-identical to rand() * total.
+        u = torch.empty(batch_size, dtype=torch.float64, device=dev).uniform_(0.0, self._total, generator=rng)
+        if dev != self.device:
+            u = u.to(self.device)
+        block = torch.searchsorted(self._cum[1 : n_blocks + 1], u, right=True)
+        residual = u - self._cum.index_select(0, block)  # mass left inside the block
+        rows = self._p[: (n_blocks + 1) * _BLOCK].view(n_blocks + 1, _BLOCK).index_select(0, block)
+        within = torch.searchsorted(rows.cumsum(1, dtype=torch.float64), residual.unsqueeze(1), right=True)
+        within = within.squeeze_(1)
+        if int(within.max()) >= _BLOCK:
+            # Rounding put u at or past the end of the mass (u·total rounded up to the total, or
+            # the residual past the block's last item): take the last block with mass, then the
+            # last item with mass inside the block.
             over = within >= _BLOCK
-            positive = (rows[over] > 0).to(torch.int8)
-            within[over] = _BLOCK - 1 - positive.flip(1).argmax(1)
+            cdf = self._cum[1 : n_blocks + 1]
+            last_block = torch.searchsorted(cdf, cdf[-1:], right=False)
+            block[over] = block[over].clamp_(max=last_block)
+            u_over = u[over] - self._cum.index_select(0, block[over])
+            rows = self._p[: n_blocks * _BLOCK].view(n_blocks, _BLOCK).index_select(0, block[over])
+            within_over = (rows.cumsum(1, dtype=torch.float64) <= u_over.unsqueeze(1)).sum(1)
+            still = within_over >= _BLOCK
+            positive = (rows[still] > 0).to(torch.int8)
+            within_over[still] = _BLOCK - 1 - positive.flip(1).argmax(1)
+            within[over] = within_over
         return within.add_(block, alpha=_BLOCK)
 
-    def _forget(self, slots: torch.Tensor) -> None:
-        """Give ``slots`` (just past ψ; repeats allowed) probability 0 in the cached distribution."""
-        if self.beta is not None:
+    def _forget(self, slots: torch.Tensor, maybe_min: bool = True) -> None:
+        """Give ``slots`` (just past ψ; repeats allowed) probability 0 in the cached distribution.
+
+        ``maybe_min=False``: the caller knows none of them is the least likely sampleable item.
+        """
+        was_min = False
+        if self.beta is not None and maybe_min:
             # Was one of them the least likely sampleable item (the weights' reference)?
-            was_min = bool((self._p.index_select(0, slots) * self._p_min_inv <= 1.0 + 1e-5).any())
-        self._base.index_fill_(0, slots, -math.inf)
+            was_min = float(self._p.index_select(0, slots).min()) * self._p_min_inv <= 1.0 + 1e-5
+        if self.refresh_every == 1:
+            self._base.index_fill_(0, slots, -math.inf)
+        # else: ρ·rank_r is rebuilt from the counts at the next refresh; _p is what the draws read.
         self._p.index_fill_(0, slots, 0.0)
-        n_blocks = self._block_cdf.numel()
-        blocks = torch.div(slots, _BLOCK, rounding_mode="floor")
+        n_blocks = self._n_blocks
+        blocks = slots.div(_BLOCK, rounding_mode="floor")
         rows = self._p[: n_blocks * _BLOCK].view(n_blocks, _BLOCK).index_select(0, blocks)
         self._block_sum.index_copy_(0, blocks, rows.sum(1, dtype=torch.float64))
         self._update_cdf(n_blocks)
         if self.beta is not None and was_min:
             hi = self._td.hi
-            self._set_rank_c_max(float(torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho).max()))
+            rank_c = torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho)
+            self._set_rank_c_max(float(rank_c.masked_fill_(~self._live_mask(), -math.inf).max()))
+            self._update_weights()
 
     def _live_mask(self) -> torch.Tensor:
         hi = self._td.hi
