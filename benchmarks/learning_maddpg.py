@@ -91,7 +91,9 @@ def main(argv=None) -> int:
         if train_s >= next_eval or train_s >= budget:
             lines.append(row(train_s))
             next_eval += args.eval_every * 60
-    lines += ["", f"Command: `OMP_NUM_THREADS={args.threads} python benchmarks/learning_maddpg.py "
+    recipe_arg = "" if Path(args.recipe).resolve() == (ROOT / "recipes" / "maddpg_rper_forget.toml").resolve() else (
+        f"--recipe {args.recipe} ")
+    lines += ["", f"Command: `OMP_NUM_THREADS={args.threads} python benchmarks/learning_maddpg.py {recipe_arg}"
                   f"--minutes {args.minutes:g} --eval-every {args.eval_every:g} --battles {args.battles} "
                   f"--scenario {args.scenario} --seed {args.seed}`"]
     text = "\n".join(lines) + "\n"
