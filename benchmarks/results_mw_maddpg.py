@@ -10,8 +10,10 @@ MW-MADDPG ≥ MAML-MADDPG ≫ MADDPG on the test scenarios (78.76 / 75.48 % vs 1
     python benchmarks/results_mw_maddpg.py --budget small --seeds 0 1 2 3 4
     python benchmarks/results_mw_maddpg.py --iterations 80 --adapt-frames 65536
 
-Expected run time on a 2-core CPU, unshared: ``small`` ≈ 2.5 min per seed, ``medium`` ≈ 25 min
-per seed (both measured figures are in the report's header line). Any option of the main job
+Expected run time (measured on the 2-core development machine, one torch thread): ``small``
+≈ 2.5 min of CPU per seed, ``medium`` ≈ 7.5 min of CPU per seed; the wall time was 1.4–1.8×
+that while the machine was shared (``medium``, 3 seeds: 39 min wall, 22 min CPU). Both figures
+go into the report's header line. Any option of the main job
 (``--help`` there) can be given after ``--``, e.g. ``-- --device cuda``.
 """
 

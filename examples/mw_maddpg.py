@@ -25,8 +25,9 @@ reuses finished (method, seed) runs and continues interrupted meta-training from
 checkpoint.
 
 Budgets (``--budget``) scale the recipes' frame counts, never their algorithmic settings:
-``test`` runs in seconds (the test suite), ``small`` (default) in about ten minutes on a
-2-core CPU, ``medium`` is the benchmark's, ``recipe`` uses the recipe files as written.
+``test`` runs in seconds (the test suite), ``small`` (default; 2 seeds) in 7 min wall / 4.9 min
+CPU on the 2-core development machine, ``medium`` is the benchmark's (≈ 7.5 min CPU per seed),
+``recipe`` uses the recipe files as written (meant for a GPU machine).
 """
 
 from __future__ import annotations
@@ -121,8 +122,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, metavar="METHOD",
                    help=f"methods to run, any of {', '.join(METHODS)}")
     p.add_argument("--budget", default="small", choices=list(BUDGETS),
-                   help="frame budget: test (seconds), small (~10 min on 2 CPU cores), medium "
-                   "(benchmark), recipe (the recipe files as written)")
+                   help="frame budget: test (seconds), small (~7 min on 2 CPU cores), medium "
+                   "(benchmark, ~7.5 CPU-min per seed), recipe (the recipe files as written)")
     p.add_argument("--iterations", type=int, default=None,
                    help="meta-training iterations (overrides the budget)")
     p.add_argument("--adapt-frames", type=int, default=None,
