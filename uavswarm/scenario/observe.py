@@ -15,10 +15,11 @@ Each red UAV ``i`` observes (all positions divided by ``map_size``, speeds by ``
 A destroyed UAV's observation is all zeros (its ``alive`` mask is the separate key). The global
 state (for centralized critics) holds everything, including what red has not located.
 
-:func:`observe_and_state` builds both in one pass (what the env's step uses): the observation
-blocks are written straight into one preallocated tensor and the dead UAVs' rows zeroed once
-at the end, because on CPU broadcasting over the tiny trailing dimensions of these tensors
-costs more than the arithmetic.
+:func:`observe_and_state` builds both in one pass (what the env's step uses): each block is
+built small and contiguous, already masked (dead UAVs, invisible UAVs, unlocated fire units),
+and the wide observation tensor is written once, by one ``cat``; on CPU a strided write into
+it touches all of its cache lines, and broadcasting over the tiny trailing dimensions of these
+tensors costs more than the arithmetic.
 """
 
 from __future__ import annotations
@@ -68,38 +69,45 @@ def observe_and_state(state: BattleState, const: BattleConstants) -> tuple[torch
     scale = 1.0 / cfg.map_size
     b = state.uav_pos.shape[0]
     dev = state.uav_pos.device
-    alive = state.uav_alive  # (B, U)
-    obs = torch.empty((b, N_UAV, OBS_DIM), device=dev)
+    f32 = torch.float32
+    alive_f = state.uav_alive.to(f32)  # (B, U); float: index_select on bool is several times slower
+    alive_col = alive_f.unsqueeze(-1)  # (B, U, 1)
 
-    # own block (9): x, y, cos φ, sin φ, v, ARM, ATG, alive, step
+    # per-UAV feature table (B, U, 9): 1, x, y, cos φ, sin φ, v, a^{t-1} (the "other UAV" block
+    # before masking; its columns 1-5 also start the own block). Small and contiguous: every
+    # block is built at its own size and written into the observation by one final cat, since
+    # each strided write into the wide (B, U, 87) tensor touches all of its cache lines.
+    feat = torch.empty((b, N_UAV, OTHER_DIM), device=dev)
+    feat[..., 0] = 1.0
+    torch.mul(state.uav_pos, scale, out=feat[..., 1:3])
     heading = state.uav_heading
-    torch.mul(state.uav_pos, scale, out=obs[..., 0:2])
-    torch.cos(heading, out=obs[..., 2])
-    torch.sin(heading, out=obs[..., 3])
-    torch.mul(state.uav_speed, 1.0 / cfg.v_max, out=obs[..., 4])
-    obs[:, :N_DETECT, 5:7] = 0.0
-    torch.mul(state.arm_left, 1.0 / max(cfg.arm_per_uav, 1), out=obs[:, N_DETECT:, 5])
-    torch.mul(state.atg_left, 1.0 / max(cfg.atg_per_uav, 1), out=obs[:, N_DETECT:, 6])
-    obs[..., 7] = alive
-    step_frac = state.step.to(torch.float32).mul_(1.0 / cfg.max_steps)  # (B,)
-    obs[..., 8] = step_frac.unsqueeze(1)
+    torch.cos(heading, out=feat[..., 3])
+    torch.sin(heading, out=feat[..., 4])
+    torch.mul(state.uav_speed, 1.0 / cfg.v_max, out=feat[..., 5])
+    feat[..., 6:9] = state.uav_last_action
+
+    # own block (9): x, y, cos φ, sin φ, v, ARM, ATG, alive, step; zeros for a destroyed UAV
+    own = torch.empty((b, N_UAV, OWN_DIM), device=dev)
+    own[..., 0:5] = feat[..., 1:6]
+    own[:, :N_DETECT, 5:7] = 0.0
+    torch.mul(state.arm_left, 1.0 / max(cfg.arm_per_uav, 1), out=own[:, N_DETECT:, 5])
+    torch.mul(state.atg_left, 1.0 / max(cfg.atg_per_uav, 1), out=own[:, N_DETECT:, 6])
+    own[..., 7] = 1.0  # alive (times the alive mask below)
+    step_frac = state.step.to(f32).mul_(1.0 / cfg.max_steps)  # (B,)
+    own[..., 8] = step_frac.unsqueeze(1)
+    own.mul_(alive_col)
     strategic = _strategic(state, scale)  # (B, 6)
-    obs[..., OWN_DIM : OWN_DIM + STRATEGIC_DIM] = strategic.unsqueeze(1)
+    strategic_rows = strategic.unsqueeze(1) * alive_col  # (B, U, 6)
 
     # the other UAVs j != i, visible iff both alive and j within i's detection range
     dist = torch.cdist(state.uav_pos, state.uav_pos, compute_mode="donot_use_mm_for_euclid_dist")
     dist = torch.index_select(dist.view(b, N_UAV * N_UAV), 1, const.other_pair_index)  # (B, U·(U-1))
-    alive_f = alive.to(torch.float32)  # float: index_select on bool is several times slower
-    visible = (dist <= const.observer_range).to(torch.float32)  # (B, U·(U-1))
+    visible = (dist <= const.observer_range).to(f32)  # (B, U·(U-1))
     visible *= torch.index_select(alive_f, 1, const.other_index.view(-1))
     visible *= torch.index_select(alive_f, 1, const.self_index)
-    feat = torch.empty((b, N_UAV, OTHER_DIM), device=dev)  # per UAV: 1, x, y, cos, sin, v, a^{t-1}
-    feat[..., 0] = 1.0
-    feat[..., 1:6] = obs[..., 0:5]
-    feat[..., 6:9] = state.uav_last_action
-    others = torch.index_select(feat.view(b, N_UAV * OTHER_DIM), 1, const.other_feature_index)
-    others = others.view(b, N_UAV * (N_UAV - 1), OTHER_DIM).mul_(visible.unsqueeze(-1))  # masked in place
-    obs[..., OWN_DIM + STRATEGIC_DIM : OBS_DIM - N_FIRE_UNITS * FIRE_UNIT_DIM] = others.view(b, N_UAV, -1)
+    # whole 9-float rows of the table (much cheaper than selecting single columns), masked in place
+    others = torch.index_select(feat, 1, const.other_index.view(-1))  # (B, U·(U-1), 9)
+    others.mul_(visible.unsqueeze(-1))
 
     # the fire units from the shared red picture, all zeros for units red has not located
     known = state.fire_unit_known
@@ -110,22 +118,22 @@ def observe_and_state(state: BattleState, const: BattleConstants) -> tuple[torch
     torch.mul(state.sam_launched, 1.0 / cfg.salvo_max, out=fu[..., 4])
     fu[..., 5] = state.radar_destroyed
     fu.mul_(known.unsqueeze(-1))
-    obs[..., OBS_DIM - N_FIRE_UNITS * FIRE_UNIT_DIM :] = fu.view(b, 1, N_FIRE_UNITS * FIRE_UNIT_DIM)
+    fu_rows = fu.view(b, 1, N_FIRE_UNITS * FIRE_UNIT_DIM) * alive_col  # (B, U, 18)
 
-    obs.mul_(alive_f.unsqueeze(-1))  # dead UAVs' rows to zero (faster than masked_fill_ here)
+    obs = torch.cat((own, strategic_rows, others.view(b, N_UAV, -1), fu_rows), -1)  # (B, U, OBS_DIM)
 
     # global state: per UAV its own 8 observation columns (x, y, cos, sin, v, ARM, ATG, alive;
     # all zeros once destroyed), per fire unit 8 columns, strategic targets, step
     fu_state = torch.stack(
         (state.fire_unit_pos[..., 0] * scale, state.fire_unit_pos[..., 1] * scale,
-         state.radar_on.to(torch.float32), state.radar_destroyed.to(torch.float32),
-         known.to(torch.float32), state.fire_unit_alerted.to(torch.float32),
-         state.sam_left.to(torch.float32) / max(cfg.sam_missiles, 1),
-         state.missile_active.to(torch.float32).mean(-1)),
+         state.radar_on.to(f32), state.radar_destroyed.to(f32),
+         known.to(f32), state.fire_unit_alerted.to(f32),
+         state.sam_left.to(f32) / max(cfg.sam_missiles, 1),
+         state.missile_active.to(f32).mean(-1)),
         -1,
     )  # (B, F, 8)
     gstate = torch.cat(
-        (obs[..., 0:UAV_STATE_DIM].reshape(b, N_UAV * UAV_STATE_DIM), fu_state.view(b, -1), strategic,
+        (own[..., 0:UAV_STATE_DIM].reshape(b, N_UAV * UAV_STATE_DIM), fu_state.view(b, -1), strategic,
          step_frac.unsqueeze(-1)),
         -1,
     )
