@@ -65,7 +65,8 @@ def move_uavs(
     """
     new_heading = wrap_angle(heading + turn.clamp(-1.0, 1.0) * (max_turn_rate * dt))
     new_speed = (speed + accel.clamp(-1.0, 1.0) * (max_accel * dt)).clamp(v_min, v_max)
-    step = (new_speed * dt).unsqueeze(-1) * torch.stack((new_heading.cos(), new_heading.sin()), -1)
+    travel = new_speed * dt  # (B, U); the products at (B, U) size, then stacked (no broadcast)
+    step = torch.stack((travel * new_heading.cos(), travel * new_heading.sin()), -1)
     new_pos = (pos + step).clamp(0.0, map_size)  # (B, U, 2)
     keep = ~alive
     new_pos = torch.where(keep.unsqueeze(-1), pos, new_pos)  # (B, U, 2)

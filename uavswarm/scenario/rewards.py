@@ -73,7 +73,8 @@ def shaping_distance(
     """``d_i``: distance of each UAV to the nearest counted fire unit, else to the command post.
 
     Args:
-        uav_pos: ``(B, U, 2)``; fire_unit_pos: ``(B, F, 2)``.
+        uav_pos: ``(B, U, 2)``; fire_unit_pos: ``(B, F, 2)`` (``U`` may be any number of points:
+            the step passes the positions before and after the move together).
         fire_unit_counts: ``(B, F)`` bool, the fire units in the target set.
         command_post_pos: ``(B, 2)``, used where no fire unit counts.
         uav_fu_dist: optional precomputed ``(B, U, F)`` UAV-to-fire-unit distances.
@@ -88,9 +89,11 @@ def shaping_distance(
     """
     if uav_fu_dist is None:
         uav_fu_dist = torch.cdist(uav_pos, fire_unit_pos, compute_mode="donot_use_mm_for_euclid_dist")  # (B, U, F)
-    # units outside the target set get a huge distance (cheaper than a broadcast where on CPU)
-    penalty = (~fire_unit_counts).to(uav_fu_dist.dtype).mul_(1e9).unsqueeze(1)  # (B, 1, F)
-    d_fu = (uav_fu_dist + penalty).amin(-1)
+    # units outside the target set get a huge distance (cheaper than a broadcast where on CPU);
+    # reduced over F in the (B, F, U) layout, where the step stores its distances contiguously
+    fu_uav_dist = uav_fu_dist.transpose(1, 2)  # (B, F, U)
+    penalty = (~fire_unit_counts).to(fu_uav_dist.dtype).mul_(1e9).unsqueeze(-1)  # (B, F, 1)
+    d_fu = (fu_uav_dist + penalty).amin(1)
     d_cp = torch.hypot(uav_pos[..., 0] - command_post_pos[:, 0:1], uav_pos[..., 1] - command_post_pos[:, 1:2])  # (B, U)
     return torch.where(fire_unit_counts.any(-1, keepdim=True), d_fu, d_cp)
 

@@ -119,8 +119,11 @@ def battle_step(
         v_min=cfg.v_min, v_max=cfg.v_max, map_size=cfg.map_size,
     )
     # stored (B, F, U): the reductions over UAVs (sensing, alert, blue's targeting) then run
-    # over contiguous memory; uav_fu_dist is the same data seen as (B, U, F)
-    fu_uav_dist = pairwise_distance(fu_pos, pos)  # (B, F, U)
+    # over contiguous memory; uav_fu_dist is the same data seen as (B, U, F). The distances of
+    # the positions before the move (for the shaping term) come from the same call.
+    pos_both = torch.cat((state.uav_pos, pos), 1)  # (B, 2U, 2): before, after
+    fu_both_dist = pairwise_distance(fu_pos, pos_both)  # (B, F, 2U)
+    fu_uav_dist = fu_both_dist[:, :, N_UAV:]  # (B, F, U), after the move
     uav_fu_dist = fu_uav_dist.transpose(1, 2)  # (B, U, F) view
 
     # 2. shared red picture (radars emitting since the last step)
@@ -185,16 +188,21 @@ def battle_step(
         reward_detect_lost=cfg.reward_detect_lost, reward_attack_lost=cfg.reward_attack_lost,
     )
     targets_counted = ~radar_destroyed0
-    d_before = shaping_distance(state.uav_pos, fu_pos, targets_counted, state.command_post_pos)
-    d_after = shaping_distance(pos, fu_pos, targets_counted, state.command_post_pos, uav_fu_dist)
-    shaping = torch.where(alive0, distance_shaping(d_before, d_after, cfg.shaping_lambda), 0.0)
+    # before and after the move in one pass, to the same target set
+    d_both = shaping_distance(pos_both, fu_pos, targets_counted, state.command_post_pos, fu_both_dist.transpose(1, 2))
+    shaping = torch.where(
+        alive0, distance_shaping(d_both[:, :N_UAV], d_both[:, N_UAV:], cfg.shaping_lambda), 0.0
+    )
     reward = uav_rewards(team, shaping, alive0)
 
-    last_action = torch.zeros((b, N_UAV, 3), device=pos.device)
-    last_action[..., 0] = turn.clamp(-1.0, 1.0)
-    last_action[..., 1] = accel.clamp(-1.0, 1.0)
-    last_action[:, N_DETECT:, 2] = target_choice.float() / (N_TARGETS - 1)
-    last_action = last_action * alive0.unsqueeze(-1)
+    # (ϖ/ϖ_max, u/u_max, M/5) of this step, zeros for UAVs dead at its start; columns masked
+    # at (B, U) size before the stack (a broadcast over the trailing 3 is slower on CPU)
+    alive0_f = alive0.to(torch.float32)
+    choice_col = torch.zeros((b, N_UAV), device=pos.device)
+    choice_col[:, N_DETECT:] = target_choice.float() / (N_TARGETS - 1)
+    last_action = torch.stack(
+        (turn.clamp(-1.0, 1.0) * alive0_f, accel.clamp(-1.0, 1.0) * alive0_f, choice_col.mul_(alive0_f)), -1
+    )
 
     new_state = _new_state(
         uav_pos=pos, uav_heading=heading, uav_speed=speed, uav_alive=alive, uav_last_action=last_action,
