@@ -8,12 +8,14 @@ process's CPU time. The ratio ours / TorchRL-PER is taken on CPU time. Also prin
 sampler state in bytes per slot, and (``--naive``) a naive full re-sort per cycle.
 
 Contenders: ours with exact eq. 25 (``refresh_every=1``) at ψ = 10 (Table 3) and ψ = ∞, ours
-with bounded staleness (``--refresh-every``, default 4: TD updates reach the distribution at
-most 3 cycles late; forgetting and writes stay exact), TorchRL ``PrioritizedSampler``
-(α = 0.6, β = 0.4, C++ segment tree) and ``RandomSampler``.
+with bounded staleness (``--refresh-every k [k ...]``, default 16: TD updates reach the
+distribution at most k - 1 cycles late; forgetting and writes stay exact), TorchRL
+``PrioritizedSampler`` (α = 0.6, β = 0.4, C++ segment tree) and ``RandomSampler``. All use the
+same ``ReplayBuffer`` call path (``rb.sample``, ``rb.update_priority``).
 
     OMP_NUM_THREADS=1 python benchmarks/replay_throughput.py              # 100k slots, batch 1024
     OMP_NUM_THREADS=1 python benchmarks/replay_throughput.py --naive --device cpu
+    OMP_NUM_THREADS=1 python benchmarks/replay_throughput.py --no-exact --refresh-every 8 16 32 64
 """
 
 from __future__ import annotations
@@ -149,7 +151,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         cpu = statistics.median(c.cpu)
         ratios[c.name] = cpu / per_cpu
         print(f"| {c.name} | {statistics.median(c.wall):.3f} | {cpu:.3f} | {cpu / per_cpu:.2f} |")
-    print(f"reward-TD sampler state: {exact.nbytes_per_slot():.1f} bytes per slot")
+    print(f"reward-TD sampler state: {exact.nbytes_per_slot():.1f} bytes per slot (exact)", end="")
+    stale = [c.sampler for c in contenders if isinstance(c.sampler, RewardTDPrioritizedSampler) and c.sampler.refresh_every > 1]
+    print(f", {stale[0].nbytes_per_slot():.1f} (refresh_every > 1)" if stale else "")
     if not args.no_exact:
         print(f"ratio ours (exact, psi=10) / TorchRL-PER: {ratios['reward-TD exact, psi=10']:.2f}")
     return ratios

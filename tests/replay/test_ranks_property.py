@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from uavswarm.replay import ForgettingWriter, RewardTDPrioritizedSampler
-from uavswarm.replay._ranks import IncrementalRanks, exact_ranks
+from uavswarm.replay._ranks import IncrementalRanks, descending_key, exact_ranks
 
 
 def test_exact_ranks_is_scipy_min_rank_of_the_negated_values():
@@ -65,3 +65,46 @@ def test_sampler_ranks_equal_full_resort_through_a_buffer_history():
         total = sampler.probabilities().sum().item()
         all_forgotten = bool((sampler.ranks()["count"] > 3).all())
         assert np.isclose(total, 0.0 if all_forgotten else 1.0)  # reset happens at the next draw
+
+
+@pytest.mark.parametrize("values", ["continuous", "ties", "signed_zeros"])
+def test_descending_key_orders_like_the_values(values):
+    """Ascending int32 keys = descending floats; equal floats (also -0.0 vs 0.0) = equal keys."""
+    g = torch.Generator().manual_seed(3)
+    if values == "continuous":
+        v = torch.randn(500, generator=g) * torch.logspace(-20, 20, 500)
+    elif values == "ties":
+        v = torch.randint(-3, 4, (500,), generator=g).float() / 2
+    else:
+        v = torch.tensor([0.0, -0.0, 1e-45, -1e-45, 2.0, -2.0, 0.0, -0.0])
+    key = descending_key(v)
+    i, j = torch.triu_indices(v.numel(), v.numel(), 1)
+    assert torch.equal(key[i] < key[j], v[i] > v[j])
+    assert torch.equal(key[i] == key[j], v[i] == v[j])
+    positive = v.abs() + 1e-30
+    assert torch.equal(descending_key(positive, positive=True).argsort(stable=True),
+                       descending_key(positive).argsort(stable=True))
+
+
+@pytest.mark.parametrize("values", ["continuous", "ties"])
+def test_rerank_equals_full_resort_and_keeps_replace_exact(values):
+    """rerank() after direct writes to .values (the refresh_every > 1 path) gives scipy's ranks,
+    also with empty slots, and a later incremental replace() is still exact."""
+    g = torch.Generator().manual_seed(11 + (values == "ties"))
+    for trial in range(30):
+        capacity = int(torch.randint(1, 120, (1,), generator=g))
+        ranks = IncrementalRanks(capacity)
+        k = int(torch.randint(1, capacity + 1, (1,), generator=g))
+        ranks.replace(torch.randperm(capacity, generator=g)[:k], torch.randn(k, generator=g))
+        occupied = ranks.occupied.clone()
+        if values == "ties":
+            new = torch.randint(0, 3, (capacity,), generator=g).float()
+        else:
+            new = torch.rand(capacity, generator=g) + 0.01
+        ranks.values[occupied] = new[occupied]
+        ranks.rerank(positive=True)
+        assert ranks.rank[occupied].tolist() == rankdata(-ranks.values[occupied].numpy(), method="min").tolist()
+        k2 = int(torch.randint(1, capacity + 1, (1,), generator=g))
+        ranks.replace(torch.randperm(capacity, generator=g)[:k2], torch.randn(k2, generator=g))
+        occupied = ranks.occupied
+        assert ranks.rank[occupied].tolist() == rankdata(-ranks.values[occupied].numpy(), method="min").tolist()

@@ -10,8 +10,9 @@ sampled more than ``ψ`` times (eq. 26). Rewards are read from the stored data w
 written; TD errors arrive through ``update_priority`` exactly as for TorchRL's PER. The ranks
 are exact after every update and maintained incrementally (see :mod:`uavswarm.replay._ranks`):
 a sample + update cycle costs ``O(n)`` vectorized passes plus ``O(B log n)`` instead of a full
-sort (measured figures against TorchRL's C++ PER: ``docs/replay.md``); ``refresh_every`` trades
-a bounded delay of the TD updates for speed.
+sort (measured figures against TorchRL's C++ PER: ``docs/replay.md``); ``refresh_every=k``
+trades a delay of the TD updates by at most ``k - 1`` calls for ``O(B log n)`` cycles between
+refreshes (one radix-sort re-rank every ``k`` calls), with forgetting still exact.
 """
 
 from __future__ import annotations
@@ -102,11 +103,15 @@ class RewardTDPrioritizedSampler(Sampler):
 
     Staleness. With ``refresh_every=1`` (default) every TD update is reflected in the very
     next draw: the distribution is exactly eq. 25–26 of the current priorities. With
-    ``refresh_every=k > 1`` the TD updates of up to ``k - 1`` :meth:`update_priority` calls
-    may wait (they are applied together, at the first :meth:`sample` after the ``k``-th call,
-    and at once on any write, eviction, :meth:`refresh` or checkpoint load); draws in between
-    follow eq. 25 of the priorities as of the last refresh. Forgetting (eq. 26), new writes
-    and the all-forgotten rule are always exact.
+    ``refresh_every=k > 1`` only the TD ranks lag: the TD updates of up to ``k - 1``
+    :meth:`update_priority` calls may wait (they are applied together, at the first
+    :meth:`sample` after the ``k``-th call, and at once on any write, eviction or
+    :meth:`refresh`; a checkpoint keeps them pending), so a TD update is missing from at most
+    ``k - 1`` draws. Draws in between follow eq. 25 of the ranks as of the last refresh.
+    Forgetting (eq. 26) stays exact (an item forgotten since the refresh is rejected and
+    redrawn), as do new writes (a refresh at once), the importance weights (of the same
+    distribution) and the all-forgotten rule. The refresh re-ranks all items by one radix
+    sort; between refreshes a cycle costs one binary search per draw and no ``O(n)`` pass.
 
     Args:
         max_capacity: number of storage slots (the storage's ``max_size``), at most ``2**24``.
@@ -122,7 +127,7 @@ class RewardTDPrioritizedSampler(Sampler):
             ``("next", "reward")``, ``("next", "attack", "reward")``, or a list of such keys.
         when_all_forgotten: ``"reset"`` or ``"raise"`` (see above).
         refresh_every: apply TD updates every this many :meth:`update_priority` calls
-            (see Staleness; ``1`` = exact).
+            (see Staleness; ``1`` = exact; ``docs/replay.md`` has the speed of each ``k``).
         device: device of the sampler's tensors (default CPU; use the storage's device).
         fold_every: speed knob of the rank engine; results do not depend on it.
 
@@ -191,32 +196,50 @@ class RewardTDPrioritizedSampler(Sampler):
         self._td = IncrementalRanks(cap, dev, fold_every, self._scratch)
         self._reward = IncrementalRanks(cap, dev, fold_every, self._scratch)
         self._count = torch.zeros(cap, dtype=torch.int32, device=dev)
-        # ρ·rank_r for sampleable slots, -inf otherwise: rank_C = -inf gives P_C = 0 and lets
-        # max(rank_C) find the least likely sampleable item for the importance weights.
-        self._base = torch.full((cap,), -math.inf, device=dev)
         self._stamp = torch.zeros(cap, dtype=torch.int64, device=dev)
         self._next_stamp = 0
         self._pending: list[torch.Tensor] = []  # slots written since the last flush
         self._pending_td: list[tuple[torch.Tensor, torch.Tensor]] = []  # (slots, P_T) not applied
         self._td_calls = 0  # update_priority calls since the last refresh
         self._positions = torch.zeros(0, dtype=torch.int32, device=dev)
-        # The cached distribution: P_C·[m ≤ ψ] per slot, padded to whole blocks, block sums
-        # (float64) and their CDF. Drawing = pick a block by its CDF, then an item in the block.
+        # The cached distribution P_C·[m ≤ ψ] per slot (float32), padded to whole blocks plus one
+        # all-zero sentinel block; the rest depends on the mode (_allocate_distribution).
         n_blocks = -(-cap // _BLOCK)
-        # One more all-zero block after the last one: the draw's sentinel.
         self._p = torch.zeros((n_blocks + 1) * _BLOCK, dtype=torch.float32, device=dev)
-        self._block_sum = torch.zeros(n_blocks, dtype=torch.float64, device=dev)
-        # Mass before each block: _cum[b] (a leading 0), the block CDF is _cum[1 : n_blocks + 1].
-        self._cum = torch.zeros(n_blocks + 1, dtype=torch.float64, device=dev)
         self._n_blocks = 0  # blocks covering slots 0..hi-1 in the cached distribution
         self._total = 0.0
+        self._last_pos = 0  # refresh_every > 1: the last slot with positive mass
+        self._restore_live: torch.Tensor | None = None  # checkpoint: live mask of the last refresh
+        self._restore_rank_c_max: float | None = None
         self._rank_c_max = math.inf
         self._p_min_inv = math.inf
         self._dist_valid = False
         self._one = torch.ones(1, dtype=torch.int32, device=dev)
-        # refresh_every > 1 with beta: importance weight of every slot, cached with _p.
-        self._w: torch.Tensor | None = None
         self._storage_ref: weakref.ref | None = None
+        self._allocate_distribution()
+
+    def _allocate_distribution(self) -> None:
+        """The mode's draw structure (only one is held, to stay within 64 bytes per slot).
+
+        ``refresh_every = 1``: ``_base`` = ρ·rank_r for sampleable slots and -inf otherwise
+        (rank_C = -inf gives P_C = 0 and lets max(rank_C) find the least likely sampleable item),
+        kept up to date by forgetting; block sums of ``_p`` (float64) and their CDF: a draw picks
+        a block by its CDF, then an item in the block. ``refresh_every > 1``: ``_cdf``, the
+        float64 running sum of ``_p`` over all slots as of the last refresh (one binary search
+        per draw; items forgotten since are rejected and redrawn).
+        """
+        cap, dev = self._max_capacity, self.device
+        n_blocks = -(-cap // _BLOCK)
+        if self.refresh_every == 1:
+            self._base = torch.full((cap,), -math.inf, device=dev)
+            self._block_sum = torch.zeros(n_blocks, dtype=torch.float64, device=dev)
+            # Mass before each block: _cum[b] (a leading 0); the block CDF is _cum[1 : n_blocks + 1].
+            self._cum = torch.zeros(n_blocks + 1, dtype=torch.float64, device=dev)
+            self._cdf = None
+        else:
+            self._base = self._block_sum = self._cum = None
+            self._cdf = torch.zeros(cap + 1, dtype=torch.float64, device=dev)  # a leading 0
+        self._dist_valid = False
 
     # -- TorchRL Sampler API -------------------------------------------------------------------
     @property
@@ -267,17 +290,22 @@ class RewardTDPrioritizedSampler(Sampler):
             self._count.zero_()
             self._rebuild_base()
             self._refresh_distribution()
-        index = self._draw(batch_size)
+        stale = self.refresh_every > 1
+        index = self._draw_stale(batch_size) if stale else self._draw(batch_size)
+        if stale and math.isfinite(self.psi):
+            index = self._reject_forgotten(index)
         info: dict[str, torch.Tensor] = {}
         if self.beta is not None:
             # (p_i / p_min)^-β with p_min = (max rank_C)^-η, the least likely sampleable item.
-            if self._w is not None:
-                weight = self._w.index_select(0, index)
-            else:
-                weight = self._p.index_select(0, index).mul_(self._p_min_inv).pow_(-self.beta)
-            info["priority_weight"] = weight
+            weight = self._p.index_select(0, index).mul_(self._p_min_inv)
+            info["priority_weight"] = weight.pow_(-self.beta)
         self._count.index_add_(0, index, self._one.expand(index.numel()))
-        if math.isfinite(self.psi):
+        if stale:
+            # Forgetting needs no bookkeeping here (later draws of forgotten items are rejected),
+            # except when the weights' reference item (weight 1) may just have been forgotten.
+            if self.beta is not None and math.isfinite(self.psi) and float(weight.max()) >= self._min_weight_bound:
+                self._check_min_forgotten(index)
+        elif math.isfinite(self.psi):
             count = self._count.index_select(0, index)
             if int(count.max()) > self.psi:  # one reduction, one sync: did any cross ψ?
                 # The least likely sampleable item has weight 1 (all others less): only if one of
@@ -376,6 +404,10 @@ class RewardTDPrioritizedSampler(Sampler):
         if not self._dist_valid:
             self._refresh_distribution()
         p = self._p[:hi].to(torch.float64).abs_()  # every entry is >= 0 or -0.0: -0.0 -> 0.0
+        if self.refresh_every > 1:  # items forgotten since the refresh are rejected: mass 0
+            p.masked_fill_(~self._live_mask(), 0.0)
+            total = float(p.sum())
+            return p / total if total > 0 else p
         return p / self._total if self._total > 0 else p
 
     def ranks(self) -> dict[str, torch.Tensor]:
@@ -420,6 +452,8 @@ class RewardTDPrioritizedSampler(Sampler):
         if not self._dist_valid:
             self._refresh_distribution()
         p = self._p[:hi].clamp_min(0.0)
+        if self.refresh_every > 1:  # items forgotten since the refresh have p' = 0
+            p.masked_fill_(~self._live_mask(), 0.0)
         if n < hi:
             p = torch.where(self._td.occupied[:hi], p, math.inf)  # empty slots are never victims
         order = self._stamp[:hi]
@@ -437,8 +471,8 @@ class RewardTDPrioritizedSampler(Sampler):
     def nbytes_per_slot(self) -> float:
         """Bytes of sampler state per storage slot (excluding transient per-call buffers)."""
         total = self._td.nbytes() + self._reward.nbytes()
-        cached = [self._w] if self._w is not None else []
-        for t in (self._scratch, self._count, self._base, self._stamp, self._p, self._block_sum, self._cum, *cached):
+        held = (self._base, self._block_sum, self._cum, self._cdf)
+        for t in (self._scratch, self._count, self._stamp, self._p, *(t for t in held if t is not None)):
             total += t.numel() * t.element_size()
         return total / self._max_capacity
 
@@ -482,11 +516,16 @@ class RewardTDPrioritizedSampler(Sampler):
         self._rebuild_base()  # fold in the items forgotten since the last refresh
 
     def _refresh_distribution(self) -> None:
-        """Recompute ``P_C·[m ≤ ψ]`` of every slot (eq. 23–26), the block sums and their CDF."""
+        """Recompute ``P_C·[m ≤ ψ]`` of every slot (eq. 23–26) and the draw structure."""
         hi = self._td.hi
         n_blocks = -(-hi // _BLOCK)
         p = self._p[:hi]
-        torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho, out=p)  # rank_C or -inf
+        stale = self.refresh_every > 1
+        if stale:
+            live = self._restore_live if self._restore_live is not None else self._live_mask()
+            p.copy_(self._rank_c(hi, live))
+        else:
+            torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho, out=p)  # rank_C or -inf
         if self.beta is not None:
             self._set_rank_c_max(float(p.max()))
         if self.eta == 1.0:
@@ -496,21 +535,21 @@ class RewardTDPrioritizedSampler(Sampler):
         else:
             p.abs_().pow_(-self.eta)  # |-inf|^-η = 0
         self._p[hi : (n_blocks + 1) * _BLOCK].zero_()  # the last block's tail and the sentinel
-        blocks = self._p[: n_blocks * _BLOCK].view(n_blocks, _BLOCK)
-        torch.sum(blocks, 1, dtype=torch.float64, out=self._block_sum[:n_blocks])
-        self._update_cdf(n_blocks)
-        self._update_weights()
+        if stale:
+            cdf = self._cdf[1 : hi + 1]
+            torch.cumsum(p, 0, dtype=torch.float64, out=cdf)
+            self._total = float(self._cdf[hi])
+            self._last_pos = int(torch.searchsorted(cdf, cdf[-1:], right=False)) if hi else 0
+            if self._restore_live is not None:
+                self._restore_live = None
+                if self._restore_rank_c_max is not None:
+                    self._set_rank_c_max(self._restore_rank_c_max)
+            self._restore_rank_c_max = None
+        else:
+            blocks = self._p[: n_blocks * _BLOCK].view(n_blocks, _BLOCK)
+            torch.sum(blocks, 1, dtype=torch.float64, out=self._block_sum[:n_blocks])
+            self._update_cdf(n_blocks)
         self._dist_valid = True
-
-    def _update_weights(self) -> None:
-        """``refresh_every > 1``: cache ``(p_i / p_min)^-β`` of every slot (one gather per draw)."""
-        if self.beta is None or self.refresh_every == 1:
-            self._w = None
-            return
-        if self._w is None:
-            self._w = torch.empty_like(self._p)
-        hi = self._td.hi
-        torch.mul(self._p[:hi], self._p_min_inv, out=self._w[:hi]).pow_(-self.beta)
 
     @property
     def _min_weight_bound(self) -> float:
@@ -563,6 +602,63 @@ class RewardTDPrioritizedSampler(Sampler):
             within[over] = within_over
         return within.add_(block, alpha=_BLOCK)
 
+    def _draw_stale(self, batch_size: int) -> torch.Tensor:
+        """``refresh_every > 1``: i.i.d. slots from the distribution of the last refresh.
+
+        One binary search of the float64 running sum per draw. ``u < total`` lands on an item
+        with positive mass; ``u`` rounded up to the total is clamped to the last such item.
+        """
+        hi = self._td.hi
+        rng = self._rng
+        dev = rng.device if rng is not None else self.device
+        u = torch.empty(batch_size, dtype=torch.float64, device=dev).uniform_(0.0, self._total, generator=rng)
+        if dev != self.device:
+            u = u.to(self.device)
+        return torch.searchsorted(self._cdf[1 : hi + 1], u, right=True).clamp_(max=self._last_pos)
+
+    def _reject_forgotten(self, index: torch.Tensor) -> torch.Tensor:
+        """Redraw the draws of items forgotten since the last refresh (exact rejection sampling).
+
+        Accepted draws follow the refresh's ``P_C`` restricted to the items still sampleable,
+        i.e. exactly eq. 25–26 of the refresh's ranks and the current counts. After two rounds
+        that still reject, the distribution is rebuilt from the counts (forgotten items get
+        mass 0) and the remaining draws come from it; the all-forgotten rule applies there.
+        """
+        for attempt in range(3):
+            count = self._count.index_select(0, index)
+            if int(count.max()) <= self.psi:
+                return index
+            if attempt == 2:
+                break
+            redo = (count > self.psi).nonzero().squeeze(1)
+            index.index_copy_(0, redo, self._draw_stale(redo.numel()))
+        redo = (count > self.psi).nonzero().squeeze(1)
+        self._refresh_distribution()  # the counts' forgetting, exactly
+        if self._total <= 0:
+            if self.when_all_forgotten == "raise":
+                raise RuntimeError(
+                    f"all {self._td.n} stored items are forgotten (sampled more than psi={self.psi:g} "
+                    "times); write new data or use when_all_forgotten='reset'"
+                )
+            self._count.zero_()
+            self._refresh_distribution()
+            return self._draw_stale(index.numel())
+        index.index_copy_(0, redo, self._draw_stale(redo.numel()))
+        return index
+
+    def _check_min_forgotten(self, index: torch.Tensor) -> None:
+        """``refresh_every > 1``: re-reference the weights if the least likely item was just forgotten."""
+        crossed = index.masked_select(self._count.index_select(0, index) > self.psi)
+        if crossed.numel() and float(self._p.index_select(0, crossed).min()) * self._p_min_inv <= 1.0 + 1e-5:
+            hi = self._td.hi
+            self._set_rank_c_max(float(self._rank_c(hi, self._live_mask()).max()))
+
+    def _rank_c(self, hi: int, live: torch.Tensor) -> torch.Tensor:
+        """rank_C of slots ``0..hi-1`` where ``live``, -inf elsewhere (a new tensor)."""
+        base = self._reward.rank[:hi].to(torch.float32).mul_(self.rho)
+        base.masked_fill_(~live, -math.inf)
+        return base.add_(self._td.rank[:hi], alpha=1.0 - self.rho)
+
     def _forget(self, slots: torch.Tensor, maybe_min: bool = True) -> None:
         """Give ``slots`` (just past ψ; repeats allowed) probability 0 in the cached distribution.
 
@@ -572,9 +668,7 @@ class RewardTDPrioritizedSampler(Sampler):
         if self.beta is not None and maybe_min:
             # Was one of them the least likely sampleable item (the weights' reference)?
             was_min = float(self._p.index_select(0, slots).min()) * self._p_min_inv <= 1.0 + 1e-5
-        if self.refresh_every == 1:
-            self._base.index_fill_(0, slots, -math.inf)
-        # else: ρ·rank_r is rebuilt from the counts at the next refresh; _p is what the draws read.
+        self._base.index_fill_(0, slots, -math.inf)
         self._p.index_fill_(0, slots, 0.0)
         n_blocks = self._n_blocks
         blocks = slots.div(_BLOCK, rounding_mode="floor")
@@ -583,19 +677,20 @@ class RewardTDPrioritizedSampler(Sampler):
         self._update_cdf(n_blocks)
         if self.beta is not None and was_min:
             hi = self._td.hi
-            rank_c = torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho)
-            self._set_rank_c_max(float(rank_c.masked_fill_(~self._live_mask(), -math.inf).max()))
-            self._update_weights()
+            self._set_rank_c_max(float(torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho).max()))
 
     def _live_mask(self) -> torch.Tensor:
         hi = self._td.hi
         return self._td.occupied[:hi] & (self._count[:hi] <= self.psi)
 
     def _rebuild_base(self) -> None:
+        self._dist_valid = False
+        self._restore_live = self._restore_rank_c_max = None  # a real refresh is due
+        if self._base is None:  # refresh_every > 1: rank_C is computed at the refresh
+            return
         hi = self._td.hi
         base = self._reward.rank[:hi].to(torch.float32).mul_(self.rho)
         self._base[:hi] = torch.where(self._live_mask(), base, -math.inf)
-        self._dist_valid = False
 
     def _mark_written(self, index: int | torch.Tensor) -> None:
         if isinstance(index, tuple):
@@ -661,7 +756,8 @@ class RewardTDPrioritizedSampler(Sampler):
         self._td.clear()
         self._reward.clear()
         self._count.zero_()
-        self._base.fill_(-math.inf)
+        if self._base is not None:
+            self._base.fill_(-math.inf)
         self._stamp.zero_()
         self._next_stamp = 0
         self._pending = []
@@ -698,6 +794,12 @@ class RewardTDPrioritizedSampler(Sampler):
             "pending_td_index": pending_td_index.cpu().clone(),
             "pending_td_value": pending_td_value.cpu().clone(),
             "td_calls": self._td_calls,
+            # refresh_every > 1: which items the last refresh's distribution holds (forgotten
+            # since then: rejected), and the weights' reference.
+            "stale_live": (self._p[: self._td.hi] > 0).cpu().clone()
+            if self.refresh_every > 1 and self._dist_valid
+            else None,
+            "rank_c_max": self._rank_c_max,
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -708,7 +810,11 @@ class RewardTDPrioritizedSampler(Sampler):
         self.rho, self.eta, self.eps = state_dict["rho"], state_dict["eta"], state_dict["eps"]
         self.psi, self.beta = state_dict["psi"], state_dict["beta"]
         self.when_all_forgotten = state_dict["when_all_forgotten"]
-        self.refresh_every = state_dict.get("refresh_every", 1)
+        refresh_every = state_dict.get("refresh_every", 1)
+        if (refresh_every > 1) != (self.refresh_every > 1):
+            self.refresh_every = refresh_every
+            self._allocate_distribution()
+        self.refresh_every = refresh_every
         occupied = state_dict["occupied"].to(self.device)
         self._td.reset_from_values(state_dict["td_priority"], occupied)
         self._reward.reset_from_values(state_dict["reward_priority"], occupied)
@@ -722,6 +828,10 @@ class RewardTDPrioritizedSampler(Sampler):
         self._pending_td = [(td_index, td_value)] if td_index.numel() else []
         self._td_calls = int(state_dict.get("td_calls", 0))
         self._rebuild_base()
+        live = state_dict.get("stale_live", None)
+        if live is not None and self.refresh_every > 1:
+            self._restore_live = live.to(self.device)
+            self._restore_rank_c_max = float(state_dict["rank_c_max"])
 
     def dumps(self, path: str | Path) -> None:
         path = Path(path).absolute()
