@@ -522,8 +522,14 @@ class RewardTDPrioritizedSampler(Sampler):
         p = self._p[:hi]
         stale = self.refresh_every > 1
         if stale:
-            live = self._restore_live if self._restore_live is not None else self._live_mask()
-            p.copy_(self._rank_c(hi, live))
+            # rank_C = ρ·rank_r + (1-ρ)·rank_T, -inf where not sampleable, written in place.
+            p.copy_(self._reward.rank[:hi]).mul_(self.rho).add_(self._td.rank[:hi], alpha=1.0 - self.rho)
+            if self._restore_live is not None:
+                p.masked_fill_(~self._restore_live, -math.inf)
+            else:
+                p.masked_fill_(self._count[:hi] > self.psi, -math.inf)
+                if self._td.n < hi:
+                    p.masked_fill_(~self._td.occupied[:hi], -math.inf)
         else:
             torch.add(self._base[:hi], self._td.rank[:hi], alpha=1.0 - self.rho, out=p)  # rank_C or -inf
         if self.beta is not None:
