@@ -8,7 +8,7 @@ process's CPU time. The ratio ours / TorchRL-PER is taken on CPU time. Also prin
 sampler state in bytes per slot, and (``--naive``) a naive full re-sort per cycle.
 
 Contenders: ours with exact eq. 25 (``refresh_every=1``) at ψ = 10 (Table 3) and ψ = ∞, ours
-with bounded staleness (``--refresh-every k [k ...]``, default 16: TD updates reach the
+with bounded staleness (``--refresh-every k [k ...]``, default 32 and 64: TD updates reach the
 distribution at most k - 1 cycles late; forgetting and writes stay exact), TorchRL
 ``PrioritizedSampler`` (α = 0.6, β = 0.4, C++ segment tree) and ``RandomSampler``. All use the
 same ``ReplayBuffer`` call path (``rb.sample``, ``rb.update_priority``).
@@ -104,8 +104,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser.add_argument("--cycles", type=int, default=100, help="cycles per timing run (default 100)")
     parser.add_argument("--repeats", type=int, default=7, help="interleaved timing runs; median reported (default 7)")
     parser.add_argument(
-        "--refresh-every", type=int, nargs="+", default=[16],
-        help="staleness bound(s) k of the bounded-staleness contender(s), one contender per value (default 16)",
+        "--refresh-every", type=int, nargs="+", default=[32, 64],
+        help="staleness bound(s) k of the bounded-staleness contender(s), one contender per value (default 32 64)",
     )
     parser.add_argument("--device", default="cpu", help="storage and sampler device (default cpu)")
     parser.add_argument("--naive", action="store_true", help="also time a naive full re-sort per cycle")
@@ -151,11 +151,13 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         cpu = statistics.median(c.cpu)
         ratios[c.name] = cpu / per_cpu
         print(f"| {c.name} | {statistics.median(c.wall):.3f} | {cpu:.3f} | {cpu / per_cpu:.2f} |")
-    print(f"reward-TD sampler state: {exact.nbytes_per_slot():.1f} bytes per slot (exact)", end="")
-    stale = [c.sampler for c in contenders if isinstance(c.sampler, RewardTDPrioritizedSampler) and c.sampler.refresh_every > 1]
-    print(f", {stale[0].nbytes_per_slot():.1f} (refresh_every > 1)" if stale else "")
+    ours = [c.sampler for c in contenders if isinstance(c.sampler, RewardTDPrioritizedSampler)]
+    sizes = {("exact" if s.refresh_every == 1 else "refresh_every > 1"): s.nbytes_per_slot() for s in ours}
+    print("reward-TD sampler state, bytes per slot: " + ", ".join(f"{v:.1f} ({k})" for k, v in sizes.items()))
     if not args.no_exact:
         print(f"ratio ours (exact, psi=10) / TorchRL-PER: {ratios['reward-TD exact, psi=10']:.2f}")
+    for k in args.refresh_every:
+        print(f"ratio ours (refresh_every={k}, psi=10) / TorchRL-PER: {ratios[f'reward-TD refresh_every={k}, psi=10']:.2f}")
     return ratios
 
 
