@@ -157,7 +157,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     if not args.no_exact:
         print(f"ratio ours (exact, psi=10) / TorchRL-PER: {ratios['reward-TD exact, psi=10']:.2f}")
     for k in args.refresh_every:
-        print(f"ratio ours (refresh_every={k}, psi=10) / TorchRL-PER: {ratios[f'reward-TD refresh_every={k}, psi=10']:.2f}")
+        ratio = ratios[f"reward-TD refresh_every={k}, psi=10"]
+        print(f"ratio ours (refresh_every={k}, psi=10) / TorchRL-PER: {ratio:.2f}")
     return ratios
 
 
