@@ -1,11 +1,11 @@
-"""The "compose your own recipe" snippet of docs/meta.md runs as written and meta-trains ξ."""
+"""The "compose your own recipe" snippet of the README runs as written and meta-trains ξ."""
 
 import re
 from pathlib import Path
 
 import torch
 
-DOC = Path(__file__).parents[2] / "docs" / "meta.md"
+DOC = Path(__file__).parents[2] / "README.md"
 
 
 def _snippet() -> str:

@@ -1,16 +1,16 @@
-"""The "drop it into a TorchRL project" snippet of docs/replay.md runs as written and works."""
+"""The "drop it into a TorchRL project" snippet of the README runs as written and works."""
 
 import re
 from pathlib import Path
 
 import torch
 
-DOC = Path(__file__).parents[2] / "docs" / "replay.md"
+DOC = Path(__file__).parents[2] / "README.md"
 
 
 def _snippet() -> str:
     text = DOC.read_text()
-    section = text[text.index("## Drop it into a TorchRL project"):]
+    section = text[text.index("## The Reward-TD sampler in any TorchRL project"):]
     return re.search(r"```python\n(.*?)```", section, re.S).group(1)
 
 
