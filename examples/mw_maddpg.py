@@ -357,21 +357,25 @@ def markdown_report(agg: dict, units: list[dict], args: argparse.Namespace, seco
         f"Wall time {seconds:.0f} s (process CPU time {cpu_seconds:.0f} s).",
         "",
         "Recipes: " + ", ".join(f"{m}: `{p}`" for m, p in recipes_used.items() if m in methods) + ".",
-        "",
-        "## Test scenarios after adaptation (ours | paper Table 4)",
-        "",
-        "| scenario | method | " + " | ".join(names[k] for k in METRICS) + " | paper success % | paper reward |",
-        "|---|---|" + "---|" * (len(METRICS) + 2),
     ]
-    for scenario in TEST_SCENARIOS:
-        for m in methods:
-            row = agg["after"].get(scenario, {}).get(m)
-            if row is None:
-                continue
-            paper = PAPER_TABLE4.get(m, {}).get(scenario)
-            ps = _cell(paper["success_rate"]) if paper else "—"
-            pr = _cell(paper["reward"]) if paper else "—"
-            lines.append(f"| {scenario} | {m} | " + " | ".join(_cell(row[k]) for k in METRICS) + f" | {ps} | {pr} |")
+
+    def with_paper(title: str, phase: str, scenarios: tuple[str, ...]) -> list[str]:
+        """A table of ``agg[phase]`` with the paper's success rate and reward beside each row."""
+        out = ["", title, "",
+               "| scenario | method | " + " | ".join(names[k] for k in METRICS) + " | paper success % | paper reward |",
+               "|---|---|" + "---|" * (len(METRICS) + 2)]
+        for scenario in scenarios:
+            for m in methods:
+                row = agg[phase].get(scenario, {}).get(m)
+                if row is None:
+                    continue
+                paper = PAPER_TABLE4.get(m, {}).get(scenario)
+                ps = _cell(paper["success_rate"]) if paper else "—"
+                pr = _cell(paper["reward"]) if paper else "—"
+                out.append(f"| {scenario} | {m} | " + " | ".join(_cell(row[k]) for k in METRICS) + f" | {ps} | {pr} |")
+        return out
+
+    lines += with_paper("## Test scenarios after adaptation (ours | paper Table 4)", "after", TEST_SCENARIOS)
     lines += ["", "## Test scenarios, cold start (the initialization before any adaptation)", "",
               "| scenario | method | " + " | ".join(names[k] for k in METRICS) + " |",
               "|---|---|" + "---|" * len(METRICS)]
@@ -380,18 +384,8 @@ def markdown_report(agg: dict, units: list[dict], args: argparse.Namespace, seco
             row = agg["before"].get(scenario, {}).get(m)
             if row is not None:
                 lines.append(f"| {scenario} | {m} | " + " | ".join(_cell(row[k]) for k in METRICS) + " |")
-    lines += ["", "## Training scenarios (the initialization, no adaptation; paper: the trained policy)", "",
-              "| scenario | method | " + " | ".join(names[k] for k in METRICS) + " | paper success % | paper reward |",
-              "|---|---|" + "---|" * (len(METRICS) + 2)]
-    for scenario in TRAIN_SCENARIOS:
-        for m in methods:
-            row = agg["train"].get(scenario, {}).get(m)
-            if row is None:
-                continue
-            paper = PAPER_TABLE4.get(m, {}).get(scenario)
-            ps = _cell(paper["success_rate"]) if paper else "—"
-            pr = _cell(paper["reward"]) if paper else "—"
-            lines.append(f"| {scenario} | {m} | " + " | ".join(_cell(row[k]) for k in METRICS) + f" | {ps} | {pr} |")
+    lines += with_paper("## Training scenarios (the initialization, no adaptation; paper: the trained policy)",
+                        "train", TRAIN_SCENARIOS)
     if references:
         lines += ["", "## References: random actions and the scripted red doctrine (no learning)", "",
                   "| scenario | policy | " + " | ".join(names[k] for k in METRICS) + " |",

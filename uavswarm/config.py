@@ -17,7 +17,7 @@ import typing
 from pathlib import Path
 from typing import Any, Literal, Mapping, TypeVar, Union, get_args, get_origin, get_type_hints
 
-__all__ = ["Config", "ConfigError", "check_range", "check_choice", "load_toml"]
+__all__ = ["Config", "ConfigError", "check_range", "check_choice", "check_device", "load_toml"]
 
 C = TypeVar("C", bound="Config")
 
@@ -65,6 +65,23 @@ def check_choice(name: str, value: Any, choices: typing.Iterable[Any]) -> None:
     choices = tuple(choices)
     if value not in choices:
         raise ConfigError(f"{name}={value!r} is not one of {', '.join(map(repr, choices))}")
+
+
+def check_device(name: str, value: str) -> None:
+    """Raise :class:`ConfigError` unless ``value`` names a torch device (``cpu``, ``cuda[:N]``, ``mps``).
+
+    Only the spelling is checked here: whether CUDA is present is torch's business when the
+    device is first used, so a config written for a GPU machine still validates on a laptop.
+
+    Examples:
+        >>> check_device("device", "cuda:0")
+        >>> check_device("device", "gpu")
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: device='gpu' is not a torch device ('cpu', 'cuda', 'cuda:N', 'mps')
+    """
+    if not (value == "cpu" or value == "mps" or value.startswith("cuda")):
+        raise ConfigError(f"{name}={value!r} is not a torch device ('cpu', 'cuda', 'cuda:N', 'mps')")
 
 
 def _type_ok(value: Any, tp: Any) -> bool:

@@ -20,7 +20,7 @@ from typing import Literal
 
 from pathlib import Path
 
-from uavswarm.config import Config, ConfigError, check_choice, check_range, load_toml
+from uavswarm.config import Config, ConfigError, check_choice, check_device, check_range, load_toml
 
 __all__ = [
     "NetworkConfig",
@@ -268,8 +268,7 @@ class TrainConfig(Config):
         check_range("eval_battles", self.eval_battles, 1)
         check_range("checkpoint_every", self.checkpoint_every, 0)
         check_range("keep_checkpoints", self.keep_checkpoints, 1)
-        if not (self.device == "cpu" or self.device.startswith("cuda") or self.device == "mps"):
-            raise ConfigError(f"device={self.device!r} is not a torch device ('cpu', 'cuda', 'cuda:N')")
+        check_device("device", self.device)
 
 
 @dataclasses.dataclass

@@ -133,7 +133,7 @@ def episode_metrics(episode: TensorDictBase) -> dict[str, torch.Tensor]:
         ...     "airport_destroyed": torch.tensor([[1.], [0.]]), "detect_alive": torch.tensor([[2.], [0.]]),
         ...     "attack_alive": torch.tensor([[3.], [1.]]), "return": torch.tensor([[20.], [-3.]])}, [2])
         >>> episode_metrics(ep)["ruin_number"]
-        tensor([2., 0.])
+        tensor([2., 0.], dtype=torch.float64)
     """
     missing = [k for k in EPISODE_KEYS if k not in episode.keys()]
     if missing:

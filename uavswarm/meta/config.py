@@ -13,7 +13,7 @@ where the paper gives one; the others are documented in ``docs/meta.md``.
 from __future__ import annotations
 
 import dataclasses
-from uavswarm.config import Config, ConfigError, check_choice, check_range
+from uavswarm.config import Config, ConfigError, check_choice, check_device, check_range
 from uavswarm.maddpg.config import ExplorationConfig, LoggerConfig, MADDPGConfig, NetworkConfig, ReplayConfig
 
 __all__ = [
@@ -212,8 +212,7 @@ class MetaTrainConfig(Config):
         check_range("meta_steps_per_iteration", self.meta_steps_per_iteration, 1)
         check_range("checkpoint_every", self.checkpoint_every, 0)
         check_range("keep_checkpoints", self.keep_checkpoints, 1)
-        if not (self.device == "cpu" or self.device.startswith("cuda") or self.device == "mps"):
-            raise ConfigError(f"device={self.device!r} is not a torch device ('cpu', 'cuda', 'cuda:N')")
+        check_device("device", self.device)
 
 
 @dataclasses.dataclass
