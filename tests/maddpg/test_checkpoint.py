@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from maddpg_synthetic import make_batch
+from tests.maddpg.maddpg_synthetic import make_batch
 
 from uavswarm.checkpoint import (
     CheckpointError,
@@ -149,8 +149,8 @@ def test_kill_during_save_leaves_previous_checkpoint_intact(tmp_path):
     script = textwrap.dedent(
         f"""
         import os, sys, torch
-        sys.path.insert(0, {str(Path(__file__).parent)!r})
-        from maddpg_synthetic import make_batch
+        sys.path.insert(0, {str(Path(__file__).parents[2])!r})
+        from tests.maddpg.maddpg_synthetic import make_batch
         import uavswarm.checkpoint as ck
         from uavswarm.maddpg.config import ReplayConfig
         from uavswarm.maddpg.replay_factory import add_team_reward, make_replay_buffer

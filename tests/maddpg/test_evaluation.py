@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from maddpg_synthetic import EPISODE_FIELDS, GROUPS, STATE_DIM, action_specs, make_contract_env
+from tests.maddpg.maddpg_synthetic import EPISODE_FIELDS, GROUPS, STATE_DIM, action_specs, make_contract_env
 from tensordict import TensorDict
 
 from uavswarm.maddpg.evaluation import (

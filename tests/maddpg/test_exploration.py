@@ -5,7 +5,7 @@ deterministic mode."""
 from __future__ import annotations
 
 import torch
-from maddpg_synthetic import GROUPS, STATE_DIM, action_specs, make_contract_env
+from tests.maddpg.maddpg_synthetic import GROUPS, STATE_DIM, action_specs, make_contract_env
 from torchrl.collectors import Collector
 from torchrl.envs import InitTracker, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from maddpg_synthetic import GROUPS, STATE_DIM, action_specs, make_batch
-from tensordict import TensorDict
+from tests.maddpg.maddpg_synthetic import GROUPS, STATE_DIM, action_specs, make_batch
 
 from uavswarm.maddpg.config import MADDPGConfig
 from uavswarm.maddpg.learner import MADDPGLearner

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from maddpg_synthetic import GROUPS, STATE_DIM, action_specs, make_batch
+from tests.maddpg.maddpg_synthetic import GROUPS, STATE_DIM, action_specs, make_batch
 from torchrl.data.replay_buffers import PrioritizedSampler, RandomSampler, RoundRobinWriter
 
 from uavswarm.config import ConfigError

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import sys
 from pathlib import Path
 
 import pytest
@@ -15,8 +14,7 @@ from uavswarm.meta import MetaRecipeConfig, MetaTrainer, load_initialization
 from uavswarm.meta.mw_maddpg import MetaMADDPGTrainer, actor_params
 from uavswarm.meta.tasks import LayoutTaskSampler
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "maddpg"))
-from maddpg_synthetic import GROUPS, STATE_DIM, action_specs, make_batch  # noqa: E402
+from tests.maddpg.maddpg_synthetic import GROUPS, STATE_DIM, action_specs, make_batch
 
 ROOT = Path(__file__).parents[2]
 

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import Bounded, LazyTensorStorage, OneHot, ReplayBuffer, TensorDictReplayBuffer
 from torchrl.modules import Actor, QValueActor, ValueOperator

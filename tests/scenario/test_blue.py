@@ -2,7 +2,7 @@
 
 import torch
 
-from scenario_helpers import far_red, make_state, step, uniforms
+from tests.scenario.scenario_helpers import far_red, make_state, step, uniforms
 from uavswarm.scenario import BattleConstants, ScenarioConfig, battle_step, initial_state, n_random
 
 

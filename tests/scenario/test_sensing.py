@@ -2,7 +2,7 @@
 
 import torch
 
-from scenario_helpers import far_red, make_state, step, uniforms
+from tests.scenario.scenario_helpers import far_red, make_state, step, uniforms
 from uavswarm.scenario import observe
 from uavswarm.scenario.observe import FIRE_UNIT_DIM, OBS_DIM
 

@@ -4,7 +4,7 @@ import math
 
 import torch
 
-from scenario_helpers import far_red, make_state, step, uniforms
+from tests.scenario.scenario_helpers import far_red, make_state, step, uniforms
 from uavswarm.scenario.weapons import advance_sam_missiles, red_fire
 
 KW = dict(shoot_range=30.0, high_kill_range=15.0, hit_prob=0.8, kill_prob_high=0.75, kill_prob_low=0.55)
@@ -73,7 +73,6 @@ def test_hold_fire_and_reload():
     assert not out["fired"].item() and not out["command_post_destroyed"].item()
     reloading = _fire(4, 10.0, reload=2)
     assert not reloading["fired"].item() and reloading["reload"].item() == 1
-    fired = red_fire  # noqa: F841  (keep flake quiet about the helper name)
     assert _fire(4, 10.0)["reload"].item() == 0  # default reload_steps=0 in the pure call
 
 

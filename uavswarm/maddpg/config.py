@@ -16,7 +16,6 @@ every new transition is replayed once before the next collection.
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
 
 from pathlib import Path
 

@@ -1,0 +1,1 @@
+"""Tests of uavswarm.maddpg (a package, so module basenames and conftests never clash across folders)."""
