@@ -269,3 +269,23 @@ def test_render_reports_missing_renderer_clearly(monkeypatch):
     monkeypatch.setitem(sys.modules, "uavswarm.envs.render", None)
     with pytest.raises(ImportError, match="render_battle"):
         env.render()
+
+
+def test_policy_gradients_stay_out_of_the_battle():
+    """A policy with parameters, rolled out with autograd on: no output of the env (state,
+    observations, rewards, episode return) carries the policy's graph, so nothing grows per step."""
+    from tensordict.nn import TensorDictModule
+
+    env = SwarmEnv("train-1", num_envs=3, seed=0)
+    lin = torch.nn.Linear(OBS_DIM, 8)
+    policy = TensorDictModule(
+        lambda od, oa: (torch.tanh(lin(od))[..., :2], torch.tanh(lin(oa))),
+        in_keys=[("detect", "observation"), ("attack", "observation")],
+        out_keys=[("detect", "action"), ("attack", "action")],
+    )
+    with torch.enable_grad():
+        out = env.rollout(5, policy=policy, break_when_any_done=False)
+    assert out["detect", "action"].requires_grad  # the policy's own output keeps its graph
+    leaves = out.exclude(("detect", "action"), ("attack", "action"))
+    assert not any(t.requires_grad for t in leaves.values(include_nested=True, leaves_only=True))
+    assert not env.battle_state.uav_pos.requires_grad and not env._episode_return.requires_grad

@@ -276,8 +276,12 @@ class SwarmEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         uniforms = torch.rand((self.num_envs, self._n_random), generator=self._generator, device=self.device)
+        # The battle is not differentiable by contract: detached actions keep a policy's autograd
+        # graph (e.g. ``env.rollout`` outside ``no_grad``) out of the battle state, where it would
+        # otherwise grow with every step.
         state, obs, gstate, reward, terminated, truncated, return_step, stats = self._step_fn(
-            self.battle_state, tensordict.get(("detect", "action")), tensordict.get(("attack", "action")), uniforms
+            self.battle_state, tensordict.get(("detect", "action")).detach(),
+            tensordict.get(("attack", "action")).detach(), uniforms
         )
         self.battle_state = state
         self._episode_return = self._episode_return + return_step
