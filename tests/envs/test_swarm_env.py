@@ -10,18 +10,7 @@ from uavswarm.config import ConfigError
 from uavswarm.envs import EPISODE_KEYS, SwarmEnv
 from uavswarm.scenario import OBS_DIM, SCENARIO_NAMES, STATE_DIM, scenario_config
 
-
-def random_policy(seed):
-    """A seeded random policy in ``[-1, 1]`` (independent of the env's own generator)."""
-    gen = torch.Generator().manual_seed(seed)
-
-    def policy(td):
-        b = td.batch_size[0]
-        td.set(("detect", "action"), torch.rand(b, 4, 2, generator=gen) * 2 - 1)
-        td.set(("attack", "action"), torch.rand(b, 3, 8, generator=gen) * 2 - 1)
-        return td
-
-    return policy
+from tests.envs.env_helpers import random_policy
 
 
 @pytest.mark.parametrize("name", SCENARIO_NAMES)

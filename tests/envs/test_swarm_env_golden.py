@@ -11,6 +11,8 @@ import torch
 from uavswarm.envs import SwarmEnv
 from uavswarm.scenario import SCENARIO_NAMES
 
+from tests.envs.env_helpers import random_policy
+
 KEYS = [("next", "detect", "observation"), ("next", "attack", "observation"), ("next", "state"),
         ("next", "detect", "reward"), ("next", "attack", "reward"), ("next", "detect", "alive"),
         ("next", "attack", "alive"), ("next", "done"), ("next", "terminated"), ("next", "episode", "win"),
@@ -158,18 +160,6 @@ def fingerprint(td):
         w = torch.arange(1, v.shape[1] + 1, dtype=torch.float64).view(1, -1, *([1] * (v.dim() - 2)))
         out["/".join(key[1:])] = (float(v.sum()), float((v * w).sum()))
     return out
-
-
-def random_policy(seed):
-    gen = torch.Generator().manual_seed(seed)
-
-    def policy(td):
-        b = td.batch_size[0]
-        td.set(("detect", "action"), torch.rand(b, 4, 2, generator=gen) * 2 - 1)
-        td.set(("attack", "action"), torch.rand(b, 3, 8, generator=gen) * 2 - 1)
-        return td
-
-    return policy
 
 
 def test_reference_covers_every_scenario():

@@ -1,22 +1,13 @@
 """The "compose your own recipe" snippet of the README runs as written and meta-trains ξ."""
 
-import re
-from pathlib import Path
-
 import torch
 
-DOC = Path(__file__).parents[2] / "README.md"
-
-
-def _snippet() -> str:
-    text = DOC.read_text()
-    section = text[text.index("## Compose your own recipe"):]
-    return re.search(r"```python\n(.*?)```", section, re.S).group(1)
+from tests.readme import readme_snippet
 
 
 def test_compose_snippet_runs_and_moves_the_initialization():
     """Executing the snippet gives two meta-iterations with per-task weights, and ξ leaves its start."""
-    code = _snippet()
+    code = readme_snippet("## Compose your own recipe")
     assert len([l for l in code.splitlines() if l.strip()]) <= 35  # "a dozen lines" of logic plus imports
     namespace: dict = {}
     torch.manual_seed(0)

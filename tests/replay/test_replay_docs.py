@@ -1,23 +1,14 @@
 """The "drop it into a TorchRL project" snippet of the README runs as written and works."""
 
-import re
-from pathlib import Path
-
 import torch
 
-DOC = Path(__file__).parents[2] / "README.md"
-
-
-def _snippet() -> str:
-    text = DOC.read_text()
-    section = text[text.index("## The Reward-TD sampler in any TorchRL project"):]
-    return re.search(r"```python\n(.*?)```", section, re.S).group(1)
+from tests.readme import readme_snippet
 
 
 def test_snippet_runs_and_its_td_errors_reach_the_sampler():
     """Executed as printed: the batch carries weights, and the sampled slots' TD priorities
     become the td_error written into the batch (+ ε)."""
-    code = _snippet()
+    code = readme_snippet("## The Reward-TD sampler in any TorchRL project")
     statements = [line for line in code.splitlines() if line.strip() and not line.startswith(("import", "from"))]
     assert len(statements) <= 13  # "a 10-line snippet" plus the wrapped constructor call
     namespace: dict = {}

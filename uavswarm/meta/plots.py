@@ -25,6 +25,16 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, path: str | Path) -> Path:
+    """Lay out ``fig``, write it to ``path`` (creating the folder), close it; returns the path."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def plot_weights(weights: torch.Tensor | Sequence[Sequence[float]], path: str | Path, *, title: str = "") -> Path:
     """Plot the normalized task weights ``W_k`` against the meta step; one line per slot k.
 
@@ -55,12 +65,7 @@ def plot_weights(weights: torch.Tensor | Sequence[Sequence[float]], path: str | 
     ax.set_ylabel("normalized task weight $W_k$")
     ax.set_title(title or "MW-MADDPG task weights (eq. 19-20)")
     ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_curves(
@@ -114,9 +119,4 @@ def plot_curves(
         ax.legend(loc="best", fontsize=8)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
