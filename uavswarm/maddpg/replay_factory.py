@@ -27,12 +27,30 @@ from torchrl.data.replay_buffers import PrioritizedSampler, RandomSampler, Round
 
 from uavswarm.maddpg.config import ReplayConfig
 
-__all__ = ["make_replay_buffer", "add_team_reward", "TEAM_REWARD_KEY", "PRIORITY_KEY"]
+__all__ = ["make_replay_buffer", "add_team_reward", "transition_keys", "TEAM_REWARD_KEY", "PRIORITY_KEY"]
 
 #: Reward the Reward-TD sampler ranks (eq. 22): the team's summed reward of the transition.
 TEAM_REWARD_KEY = ("next", "team_reward")
 #: One ``|δ|`` per transition, written by the loss.
 PRIORITY_KEY = "td_error"
+
+
+def transition_keys(groups: Sequence[str]) -> list:
+    """The keys of a collected transition that replay stores: what the MADDPG losses and the
+    Reward-TD sampler read (episode outcomes, OU state and collector ids are left out).
+
+    Args:
+        groups: the agent groups, e.g. ``["detect", "attack"]``.
+
+    Examples:
+        >>> len(transition_keys(["detect", "attack"]))
+        19
+    """
+    keys: list = ["state", ("next", "state"), TEAM_REWARD_KEY]
+    for g in groups:
+        keys += [(g, "observation"), (g, "action"), (g, "alive")]
+        keys += [("next", g, k) for k in ("observation", "reward", "done", "terminated", "alive")]
+    return keys
 
 
 def add_team_reward(data: TensorDictBase, groups: Sequence[str] | None = None) -> TensorDictBase:

@@ -46,7 +46,7 @@ from uavswarm.checkpoint import (
 from uavswarm.maddpg.config import RecipeConfig
 from uavswarm.maddpg.evaluation import EPISODE_KEYS, EvalResult, episode_metrics, evaluate
 from uavswarm.maddpg.learner import MADDPGLearner
-from uavswarm.maddpg.replay_factory import TEAM_REWARD_KEY, add_team_reward, make_replay_buffer
+from uavswarm.maddpg.replay_factory import add_team_reward, make_replay_buffer, transition_keys
 
 __all__ = ["MADDPGTrainer", "make_logger", "arm_name"]
 
@@ -208,13 +208,6 @@ class MADDPGTrainer:
         """The OU-noisy joint policy the collector runs."""
         return self.learner.exploration_policy
 
-    def _keys_to_store(self) -> list:
-        keys: list = ["state", ("next", "state"), TEAM_REWARD_KEY]
-        for g in self.groups:
-            keys += [(g, "observation"), (g, "action"), (g, "alive")]
-            keys += [("next", g, k) for k in ("observation", "reward", "done", "terminated", "alive")]
-        return keys
-
     def collect(self, n_frames: int | None = None) -> TensorDictBase:
         """Collect at least ``n_frames`` transitions with the exploration policy into the buffer.
 
@@ -238,7 +231,7 @@ class MADDPGTrainer:
             flat = batch.reshape(-1)
             self._record_episodes(flat)
             add_team_reward(flat, self.groups)
-            data = flat.select(*self._keys_to_store())
+            data = flat.select(*transition_keys(self.groups))
             self.replay_buffer.extend(data)
             self.frames += flat.numel()
             self.learner.step_exploration(flat.numel())

@@ -46,7 +46,7 @@ from uavswarm.checkpoint import (
     set_rng_state,
 )
 from uavswarm.maddpg.learner import MADDPGLearner
-from uavswarm.maddpg.replay_factory import TEAM_REWARD_KEY, add_team_reward, make_replay_buffer
+from uavswarm.maddpg.replay_factory import add_team_reward, make_replay_buffer, transition_keys
 from uavswarm.meta.config import MetaRecipeConfig
 from uavswarm.meta.tasks import LayoutTaskSampler, ScenarioTasks
 from uavswarm.meta.trainer import MetaTrainer
@@ -333,7 +333,7 @@ class MetaMADDPGTrainer:
                 collector.shutdown()
         batch = batch.reshape(-1)
         add_team_reward(batch, list(self.learner.groups))
-        buffer.extend(batch.select(*self._transition_keys()))
+        buffer.extend(batch.select(*transition_keys(self.learner.groups)))
         self.frames += frames
         self.learner.step_exploration(frames)
         done = batch.get(("next", "done")).reshape(-1)
@@ -343,15 +343,6 @@ class MetaMADDPGTrainer:
             stats[f"{phase}_return"] = float(episode.get("return").mean())
             stats[f"{phase}_success_rate"] = 100.0 * float((episode.get("win") > 0.5).float().mean())
         task.stats.update(stats)
-
-    def _transition_keys(self) -> list:
-        # What the MADDPG losses and the Reward-TD sampler read; the rest (episode outcomes,
-        # OU state, collector ids) is not stored.
-        keys: list = ["state", ("next", "state"), TEAM_REWARD_KEY]
-        for g in self.learner.groups:
-            keys += [(g, "observation"), (g, "action"), (g, "alive")]
-            keys += [("next", g, k) for k in ("observation", "reward", "done", "terminated", "alive")]
-        return keys
 
     def _loss_on(self, buffer, params: TensorDictBase) -> torch.Tensor:
         batch = buffer.sample().to(self.device)
