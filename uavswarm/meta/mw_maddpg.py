@@ -45,6 +45,7 @@ from uavswarm.checkpoint import (
     safe_load,
     set_rng_state,
 )
+from uavswarm.maddpg.evaluation import EPISODE_KEYS, episode_metrics
 from uavswarm.maddpg.learner import MADDPGLearner
 from uavswarm.maddpg.replay_factory import add_team_reward, make_replay_buffer, transition_keys
 from uavswarm.meta.config import MetaRecipeConfig
@@ -340,8 +341,9 @@ class MetaMADDPGTrainer:
         episode = batch.get("next").get("episode")[done]
         stats = {f"{phase}_reward": float(batch.get(("next", "team_reward")).sum()) / max(len(batch), 1)}
         if done.any():
-            stats[f"{phase}_return"] = float(episode.get("return").mean())
-            stats[f"{phase}_success_rate"] = 100.0 * float((episode.get("win") > 0.5).float().mean())
+            metrics = episode_metrics(episode.select(*EPISODE_KEYS))
+            stats[f"{phase}_return"] = float(metrics["reward"].mean())
+            stats[f"{phase}_success_rate"] = float(metrics["success_rate"].mean())
         task.stats.update(stats)
 
     def _loss_on(self, buffer, params: TensorDictBase) -> torch.Tensor:
