@@ -1,6 +1,7 @@
 """The TorchRL contract of :class:`uavswarm.envs.SwarmEnv` (``docs/interfaces.md``): specs, keys,
 construction errors, partial resets, seeding, devices, scenarios and the task distribution."""
 
+import io
 import pytest
 import torch
 from tensordict import TensorDict
@@ -278,3 +279,33 @@ def test_policy_gradients_stay_out_of_the_battle():
     leaves = out.exclude(("detect", "action"), ("attack", "action"))
     assert not any(t.requires_grad for t in leaves.values(include_nested=True, leaves_only=True))
     assert not env.battle_state.uav_pos.requires_grad and not env._episode_return.requires_grad
+
+
+def test_get_state_set_state_continues_the_same_battles():
+    env = SwarmEnv("random", num_envs=3, seed=4)
+    env.rollout(7, policy=random_policy(0))
+    snap = env.get_state()
+
+    def go_on(td):
+        return env.rollout(9, policy=random_policy(1), auto_reset=False, tensordict=td, break_when_any_done=False)
+
+    first = go_on(env.set_state(snap))
+    again = go_on(env.set_state(snap))
+    assert (first["next", "state"] == again["next", "state"]).all()
+    assert (first["next", "episode", "return"] == again["next", "episode", "return"]).all()
+    assert not (first["next", "state"][:, 0] == first["next", "state"][:, -1]).all()  # it moved
+    # the snapshot is a copy, untouched by later steps, and survives a weights_only round trip
+    buf = io.BytesIO()
+    torch.save(snap, buf)
+    buf.seek(0)
+    third = go_on(env.set_state(torch.load(buf, weights_only=True)))
+    assert (first["next", "state"] == third["next", "state"]).all()
+
+
+def test_set_state_rejects_other_batch_and_malformed_snapshots():
+    snap = SwarmEnv("train-1", num_envs=2, seed=0).get_state()
+    env = SwarmEnv("train-1", num_envs=3, seed=0)
+    with pytest.raises(ValueError, match="holds \\(2,\\) battles"):
+        env.set_state(snap)
+    with pytest.raises(ValueError, match="get_state"):
+        env.set_state({"battle_state": snap["battle_state"]})

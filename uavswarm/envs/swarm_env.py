@@ -19,6 +19,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from uavswarm.checkpoint import tensordict_from_plain, tensordict_to_plain
 from uavswarm.config import ConfigError
 from uavswarm.scenario import (
     N_ATTACK,
@@ -193,6 +194,66 @@ class SwarmEnv(EnvBase):
         self._set_scenario(scenario_config(scenario, **overrides))
         self.battle_state = initial_state(self.const, self.num_envs, self._generator)
         self._episode_return = torch.zeros(self.num_envs, device=self.device)
+
+    # ------------------------------------------------------------------ battles in flight
+    def get_state(self) -> dict:
+        """Everything needed to continue the battles in flight exactly: a plain-data snapshot.
+
+        The snapshot holds the battle state (plain tensors, safe for
+        ``torch.load(weights_only=True)``), each battle's running return and the env's random
+        generator; the scenario is not part of it (restore into an env built on the same
+        scenario). Trainers put it into their checkpoints so a resumed run goes on with the
+        same battles rather than fresh ones.
+
+        Returns:
+            ``{"battle_state": dict, "episode_return": Tensor (num_envs,), "generator": Tensor}``,
+            all on CPU and detached from the env (later steps do not change it).
+
+        Examples:
+            >>> env = SwarmEnv("train-1", num_envs=2, seed=0)
+            >>> _ = env.rollout(5, policy=env.scripted_action)
+            >>> snap = env.get_state()
+            >>> go_on = lambda td: env.rollout(5, env.scripted_action, auto_reset=False, tensordict=td)
+            >>> a = go_on(env.set_state(snap))
+            >>> b = go_on(env.set_state(snap))
+            >>> bool((a["next", "state"] == b["next", "state"]).all())
+            True
+        """
+        return {
+            "battle_state": tensordict_to_plain(self.battle_state.to_tensordict()),
+            "episode_return": self._episode_return.detach().cpu().clone(),
+            "generator": self._generator.get_state(),
+        }
+
+    def set_state(self, state: dict) -> TensorDictBase:
+        """Restore a snapshot of :meth:`get_state` (same ``num_envs``; any device).
+
+        Args:
+            state: the dict :meth:`get_state` returned (possibly after a save/load round trip).
+
+        Returns:
+            the observation tensordict of the restored battles, as :meth:`reset` gives it
+            (pass it to ``rollout(..., auto_reset=False, tensordict=...)`` to go on).
+
+        Raises:
+            ValueError: if the snapshot is malformed or holds another number of battles.
+        """
+        if not isinstance(state, dict) or set(state) != {"battle_state", "episode_return", "generator"}:
+            raise ValueError("set_state needs the dict of SwarmEnv.get_state() "
+                             "(keys 'battle_state', 'episode_return', 'generator')")
+        td = tensordict_from_plain(state["battle_state"], device=self.device)
+        if td.batch_size != self.battle_state.batch_size:
+            raise ValueError(f"set_state: the snapshot holds {tuple(td.batch_size)} battles, "
+                             f"this env has {tuple(self.battle_state.batch_size)}")
+        episode_return = torch.as_tensor(state["episode_return"], dtype=torch.float32)
+        if episode_return.shape != (self.num_envs,):
+            raise ValueError(f"set_state: episode_return has shape {tuple(episode_return.shape)}, "
+                             f"expected ({self.num_envs},)")
+        self.battle_state = type(self.battle_state).from_tensordict(td)
+        self._episode_return = episode_return.to(self.device).clone()
+        self._generator.set_state(state["generator"])
+        false = torch.zeros((self.num_envs,), dtype=torch.bool, device=self.device)
+        return self._output(self.battle_state, false, false)
 
     def _set_scenario(self, cfg: ScenarioConfig) -> None:
         self._cfg = cfg

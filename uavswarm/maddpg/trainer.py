@@ -446,25 +446,17 @@ def _base_env(env: EnvBase) -> EnvBase:
 
 
 def _env_state(env: EnvBase) -> dict | None:
-    """Battles in flight of a SwarmEnv (state, running returns, generator); None otherwise."""
+    """Battles in flight of the env (its ``get_state()``, e.g. ``SwarmEnv``); None otherwise."""
     base = _base_env(env)
-    if not all(hasattr(base, a) for a in ("battle_state", "_episode_return", "_generator")):
-        return None
-    return {
-        "battle_state": tensordict_to_plain(base.battle_state.to_tensordict()),
-        "episode_return": base._episode_return.detach().cpu().clone(),
-        "generator": base._generator.get_state(),
-    }
+    return base.get_state() if hasattr(base, "get_state") and hasattr(base, "set_state") else None
 
 
 def _load_env_state(env: EnvBase, state: dict) -> bool:
     base = _base_env(env)
-    if not all(hasattr(base, a) for a in ("battle_state", "_episode_return", "_generator")):
+    if not hasattr(base, "set_state"):
         return False
-    td = tensordict_from_plain(state["battle_state"], device=base.device)
-    if td.batch_size != base.battle_state.batch_size:
+    try:
+        base.set_state(state)
+    except ValueError:  # another number of battles: start fresh ones
         return False
-    base.battle_state = type(base.battle_state).from_tensordict(td)
-    base._episode_return.copy_(state["episode_return"].to(base.device))
-    base._generator.set_state(state["generator"])
     return True
