@@ -3,7 +3,7 @@
 Trains the default recipe (``recipes/maddpg_rper_forget.toml``: Table 3 MADDPG with
 Reward-TD prioritized replay and forgetting) and, every ``--eval-every`` minutes of training
 time, evaluates the deterministic policy (no exploration noise) for ``--battles`` battles.
-The random and scripted baselines are measured in the same run, on the same scenario, seed
+The random, charge and scripted baselines are measured in the same run, on the same scenario, seed
 and battle count, so the numbers are comparable on a shared machine. Evaluation time is not
 counted as training time.
 
@@ -24,8 +24,9 @@ from pathlib import Path
 
 import torch
 
+from uavswarm.maddpg.baselines import BASELINES
 from uavswarm.maddpg.config import load_recipe
-from uavswarm.maddpg.evaluation import evaluate, random_policy, scripted_policy_module
+from uavswarm.maddpg.evaluation import evaluate
 from uavswarm.maddpg.trainer import MADDPGTrainer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,14 +57,12 @@ def main(argv=None) -> int:
         "",
     ]
     base = {}
-    for name, factory in (("random", random_policy), ("scripted", scripted_policy_module)):
+    lines += ["| policy | success rate % | episode reward | ruin number |", "|---|---|---|---|"]
+    for name, factory in BASELINES.items():
         base[name] = evaluate(factory, args.scenario, num_battles=args.battles, seed=eval_seed)
         print(f"{name:9s} baseline: success {base[name].success_rate}  reward {base[name].reward}", flush=True)
+        lines.append(f"| {name} | {base[name].success_rate} | {base[name].reward} | {base[name].ruin_number} |")
     lines += [
-        "| policy | success rate % | episode reward | ruin number |",
-        "|---|---|---|---|",
-        f"| random | {base['random'].success_rate} | {base['random'].reward} | {base['random'].ruin_number} |",
-        f"| scripted | {base['scripted'].success_rate} | {base['scripted'].reward} | {base['scripted'].ruin_number} |",
         "",
         "| train minutes | frames | updates | battles | success rate % | episode reward | ruin number |",
         "|---|---|---|---|---|---|---|",

@@ -3,7 +3,7 @@
 Reads a recipe (``recipes/maddpg*.toml``; every value validated before anything runs), trains
 with TorchRL's collector over batched ``SwarmEnv`` battles and the recipe's replay arm,
 then evaluates the noise-free policy on the recipe's ``[eval]`` scenarios (Table 4 metrics,
-mean ± std over battles, next to the random and scripted baselines) and saves a GIF of one
+mean ± std over battles, next to the random, charge and scripted baselines) and saves a GIF of one
 battle of the trained policy. Everything lands in the run folder: ``scalars/`` (CSV logs),
 ``checkpoints/``, ``eval.md`` and ``battle.gif``.
 
@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true",
                    help="continue from the latest checkpoint in --output-dir instead of starting over")
     p.add_argument("--eval-battles", type=int, default=None, help="battles per evaluation scenario (default: the recipe's)")
-    p.add_argument("--no-baselines", action="store_true", help="skip the random/scripted baseline rows")
+    p.add_argument("--no-baselines", action="store_true", help="skip the random/charge/scripted baseline rows")
     p.add_argument("--no-gif", action="store_true", help="do not film a battle of the trained policy")
     p.add_argument("--gif-steps", type=int, default=None,
                    help="film at most this many steps of the battle (default: until it ends)")
@@ -67,7 +67,8 @@ def main(argv=None) -> int:
 
     from uavswarm.config import ConfigError
     from uavswarm.maddpg.config import load_recipe
-    from uavswarm.maddpg.evaluation import evaluate, random_policy, scripted_policy_module
+    from uavswarm.maddpg.baselines import BASELINES
+    from uavswarm.maddpg.evaluation import evaluate
     from uavswarm.maddpg.trainer import MADDPGTrainer, default_exp_name
 
     try:
@@ -106,11 +107,11 @@ def main(argv=None) -> int:
                        device=trainer.device)
         rows.append(res.markdown_row(f"{scenario} MADDPG"))
         if not args.no_baselines:
-            for name, factory in (("random", random_policy), ("scripted", scripted_policy_module)):
+            for name, factory in BASELINES.items():
                 base = evaluate(factory, scenario, num_battles=recipe.eval.battles, seed=recipe.eval.seed,
                                 device=trainer.device)
                 rows.append(base.markdown_row(f"{scenario} {name}"))
-        print(rows[-1 if args.no_baselines else -3], flush=True)
+        print(rows[-1 if args.no_baselines else -1 - len(BASELINES)], flush=True)
     text = "\n".join(rows) + "\n"
     (out / "eval.md").write_text(text)
     print(text)

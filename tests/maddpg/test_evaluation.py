@@ -128,3 +128,30 @@ def test_baselines_give_the_scale_on_swarm_env():
     table = baseline_table(("train-1",), num_battles=64, seed=0)
     assert f"| train-1 | random | {rand.reward} | {rand.success_rate} |" in table
     assert f"| train-1 | scripted | {scripted.reward} | {scripted.success_rate} |" in table
+
+
+def test_charge_baseline_flies_straight_and_targets_the_command_post():
+    """The open-loop charge: constant actions, and on train-1 (command post on the start heading)
+    it wins often while on test-2 (command post far south of it) it flies past."""
+    from uavswarm.envs import SwarmEnv
+    from uavswarm.maddpg.baselines import BASELINES, baseline_table
+    from uavswarm.maddpg.evaluation import charge_policy_module
+    from uavswarm.scenario import N_DETECT
+
+    env = SwarmEnv("train-1", num_envs=4, seed=0)
+    td = charge_policy_module(env)(env.reset())
+    assert (td["detect", "action"] == torch.tensor([0.0, 1.0])).all()
+    assert (td["attack", "action"][..., :2] == torch.tensor([0.0, 1.0])).all()
+    assert (td["attack", "action"][..., 2:].argmax(-1) == 4).all()  # TARGET_NAMES[4] = command_post
+    start = env.battle_state.uav_pos.clone()
+    env.rollout(5, policy=charge_policy_module(env))
+    moved = env.battle_state.uav_pos - start
+    assert (moved[..., 1].abs() < 1e-4).all() and (moved[..., 0] > 0).all()  # due east, never turning
+    assert env.battle_state.uav_speed[:, N_DETECT:].min() > env.scenario.start_speed  # accelerating
+
+    near = evaluate(charge_policy_module, "train-1", num_battles=64, seed=0)
+    far = evaluate(charge_policy_module, "test-2", num_battles=64, seed=0)
+    assert near.success_rate.mean >= 40.0
+    assert far.success_rate.mean <= 10.0
+    assert list(BASELINES) == ["random", "charge", "scripted"]
+    assert f"| train-1 | charge | {near.reward} | {near.success_rate} |" in baseline_table(("train-1",), num_battles=64, seed=0)

@@ -18,7 +18,13 @@ from uavswarm.maddpg.config import (
     ReplayConfig,
     TrainConfig,
 )
-from uavswarm.maddpg.evaluation import EvalResult, evaluate, random_policy, scripted_policy_module
+from uavswarm.maddpg.evaluation import (
+    EvalResult,
+    charge_policy_module,
+    evaluate,
+    random_policy,
+    scripted_policy_module,
+)
 from uavswarm.maddpg.learner import MADDPGLearner
 from uavswarm.maddpg.losses import MADDPGGroupLoss, MADDPGLoss
 from uavswarm.maddpg.models import GroupSpec, build_actor, build_critic
@@ -40,6 +46,7 @@ __all__ = [
     "TrainConfig",
     "build_actor",
     "build_critic",
+    "charge_policy_module",
     "evaluate",
     "random_policy",
     "scripted_policy_module",

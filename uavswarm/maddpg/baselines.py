@@ -1,7 +1,8 @@
-"""Baseline table: the random and scripted red policies on every named scenario (Table 4 metrics).
+"""Baseline table: the random, charge and scripted red policies on every named scenario (Table 4 metrics).
 
 The scale against which learned policies are read (issue #4: a random policy should win
-rarely, the scripted doctrine shows the battle can be won). ``python -m
+rarely; the open-loop "charge" shows what a constant action achieves on each layout; the
+scripted doctrine shows the battle can be won). ``python -m
 uavswarm.maddpg.baselines --battles 256`` prints the Markdown table of ``docs/maddpg.md``.
 """
 
@@ -9,9 +10,12 @@ from __future__ import annotations
 
 import torch
 
-from uavswarm.maddpg.evaluation import evaluate, random_policy, scripted_policy_module
+from uavswarm.maddpg.evaluation import charge_policy_module, evaluate, random_policy, scripted_policy_module
 
-__all__ = ["baseline_table"]
+__all__ = ["baseline_table", "BASELINES"]
+
+#: The baseline policy factories, by name, in table order.
+BASELINES = {"random": random_policy, "charge": charge_policy_module, "scripted": scripted_policy_module}
 
 
 def baseline_table(
@@ -21,7 +25,7 @@ def baseline_table(
     seed: int = 0,
     device: torch.device | str = "cpu",
 ) -> str:
-    """A Markdown table of the random and scripted baselines' Table 4 metrics per scenario.
+    """A Markdown table of the random, charge and scripted baselines' Table 4 metrics per scenario.
 
     Args:
         scenarios: scenario names.
@@ -37,7 +41,7 @@ def baseline_table(
         "|---|---|---|---|---|---|---|",
     ]
     for scenario in scenarios:
-        for name, factory in (("random", random_policy), ("scripted", scripted_policy_module)):
+        for name, factory in BASELINES.items():
             res = evaluate(factory, scenario, num_battles=num_battles, seed=seed, device=device)
             rows.append(res.markdown_row(f"{scenario} | {name}"))
     return "\n".join(rows)
@@ -48,7 +52,7 @@ def _main(argv=None) -> int:
 
     p = argparse.ArgumentParser(
         prog="python -m uavswarm.maddpg.baselines",
-        description="Table 4 metrics of the random and scripted baselines on every named scenario.",
+        description="Table 4 metrics of the random, charge and scripted baselines on every named scenario.",
     )
     p.add_argument("--battles", type=int, default=256, help="battles per scenario and policy (default 256)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")

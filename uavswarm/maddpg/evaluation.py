@@ -45,6 +45,8 @@ __all__ = [
     "random_policy",
     "ScriptedPolicy",
     "scripted_policy_module",
+    "ChargePolicy",
+    "charge_policy_module",
 ]
 
 #: Table 4 metrics, in the paper's column order.
@@ -369,6 +371,61 @@ def scripted_policy_module(env: EnvBase) -> ScriptedPolicy:
 
 
 scripted_policy_module._is_policy_factory = True
+
+
+class ChargePolicy(TensorDictModuleBase):
+    """The "charge" baseline: an open-loop policy that needs no learning at all.
+
+    Every UAV flies straight on at full acceleration (turn ``0``, accel ``+1``) and every
+    attack UAV selects the command post at every step (its ATGs fire whenever it is in range).
+    It shows what a constant action achieves on a layout: where the command post lies on the
+    red start heading (``train-1``) it wins often, elsewhere it flies past. A learned policy
+    that does not beat it has not learned the battle.
+
+    Args:
+        env: the env whose ``full_action_spec`` gives the groups and shapes (a ``SwarmEnv``,
+            possibly transformed; the attack action's column 2 onward are the target logits).
+
+    Examples:
+        >>> from uavswarm.envs import SwarmEnv
+        >>> env = SwarmEnv("train-1", num_envs=2, seed=0)
+        >>> td = charge_policy_module(env)(env.reset())
+        >>> td["attack", "action"][0, 0].tolist()
+        [0.0, 1.0, -1.0, -1.0, -1.0, -1.0, 1.0, -1.0]
+    """
+
+    def __init__(self, env: EnvBase) -> None:
+        super().__init__()
+        from uavswarm.scenario import TARGET_NAMES
+
+        self.groups = list(env.group_map)
+        self.in_keys = []
+        self.out_keys = [(g, "action") for g in self.groups]
+        self._shapes = {g: tuple(env.full_action_spec[g, "action"].shape[-2:]) for g in self.groups}
+        self._target_column = 2 + TARGET_NAMES.index("command_post")
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        for g in self.groups:
+            n, dim = self._shapes[g]
+            action = torch.zeros((*tensordict.batch_size, n, dim), device=tensordict.device)
+            action[..., 1] = 1.0
+            if dim > 2:  # target logits: +1 on the command post, -1 elsewhere
+                action[..., 2:] = -1.0
+                action[..., self._target_column] = 1.0
+            tensordict.set((g, "action"), action)
+        return tensordict
+
+
+def charge_policy_module(env: EnvBase) -> ChargePolicy:
+    """The charge baseline for ``env`` (see :class:`ChargePolicy`).
+
+    Examples:
+        >>> # evaluate(charge_policy_module, "train-1", num_battles=256)
+    """
+    return ChargePolicy(env)
+
+
+charge_policy_module._is_policy_factory = True
 
 
 def _base_env(env: EnvBase) -> EnvBase:
