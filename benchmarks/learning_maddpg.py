@@ -10,26 +10,62 @@ counted as training time.
 Prints (and writes with ``--out``) a Markdown table: minutes, frames, gradient updates,
 success rate, team episode reward, ruin number.
 
+``--env KEY=VALUE`` (repeatable) changes the battle for training and evaluation alike, e.g. the
+threat-free "sanity" layout of ``docs/maddpg.md`` (command post 110 km ahead, fire units out of
+the way), on which a learner must at least learn to fly there and fire. Values are JSON
+(lists become tuples) and are validated like every scenario setting.
+
 Run::
 
     OMP_NUM_THREADS=1 python benchmarks/learning_maddpg.py --minutes 30 --out runs/learning_maddpg.md
+    OMP_NUM_THREADS=1 python benchmarks/learning_maddpg.py --recipe recipes/maddpg_per.toml --minutes 4 \
+        --eval-every 0.75 --env command_post=[120,160] --env airport=[5,230] \
+        --env "fire_units=[[230,20],[230,40],[230,60]]"
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
 
 import torch
 
+from uavswarm.config import ConfigError
+from uavswarm.envs import SwarmEnv
 from uavswarm.maddpg.baselines import BASELINES
 from uavswarm.maddpg.config import load_recipe
 from uavswarm.maddpg.evaluation import evaluate
 from uavswarm.maddpg.trainer import MADDPGTrainer
+from uavswarm.scenario import scenario_config
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def parse_env_overrides(pairs: list[str]) -> dict:
+    """``["key=json", ...]`` as ScenarioConfig overrides (JSON lists become tuples).
+
+    Examples:
+        >>> parse_env_overrides(["dt=20", "command_post=[120, 160]", "name=sanity"])
+        {'dt': 20, 'command_post': (120, 160), 'name': 'sanity'}
+    """
+
+    def tuples(v):
+        return tuple(tuples(x) for x in v) if isinstance(v, list) else v
+
+    out = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--env {pair!r}: expected KEY=VALUE")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text  # a bare string
+        out[key] = tuples(value)
+    return out
 
 
 def main(argv=None) -> int:
@@ -41,9 +77,16 @@ def main(argv=None) -> int:
     p.add_argument("--battles", type=int, default=128, help="battles per evaluation (default 128)")
     p.add_argument("--seed", type=int, default=0, help="training seed (evaluation uses seed 12345)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
+    p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
+                   help="scenario setting for training and evaluation (JSON value; repeatable)")
     p.add_argument("--out", default=None, help="also write the Markdown table to this file")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    overrides = parse_env_overrides(args.env)
+    try:
+        scenario = scenario_config(args.scenario, **overrides)  # validated before any work
+    except ConfigError as err:
+        raise SystemExit(f"error: {err}") from None
 
     recipe = load_recipe(args.recipe)
     recipe = recipe.replace(train=recipe.train.replace(scenario=args.scenario, seed=args.seed, eval_every=0,
@@ -52,6 +95,7 @@ def main(argv=None) -> int:
     lines = [
         f"# MADDPG learning on {args.scenario} (recipe `{Path(args.recipe).name}`, seed {args.seed})",
         "",
+        *([f"Scenario overrides: `{overrides}`", ""] if overrides else []),
         f"Evaluation: {args.battles} noise-free battles, seed {eval_seed}; torch threads {args.threads}; "
         "shared 2-core CPU.",
         "",
@@ -59,7 +103,7 @@ def main(argv=None) -> int:
     base = {}
     lines += ["| policy | success rate % | episode reward | ruin number |", "|---|---|---|---|"]
     for name, factory in BASELINES.items():
-        base[name] = evaluate(factory, args.scenario, num_battles=args.battles, seed=eval_seed)
+        base[name] = evaluate(factory, scenario, num_battles=args.battles, seed=eval_seed)
         print(f"{name:9s} baseline: success {base[name].success_rate}  reward {base[name].reward}", flush=True)
         lines.append(f"| {name} | {base[name].success_rate} | {base[name].reward} | {base[name].ruin_number} |")
     lines += [
@@ -68,11 +112,11 @@ def main(argv=None) -> int:
         "|---|---|---|---|---|---|---|",
     ]
 
-    trainer = MADDPGTrainer(recipe)
+    trainer = MADDPGTrainer(recipe, env_fn=lambda n, seed: SwarmEnv(scenario, num_envs=n, seed=seed))
     fpb = recipe.train.frames_per_batch
 
     def row(train_s: float) -> str:
-        res = evaluate(trainer.policy, args.scenario, num_battles=args.battles, seed=eval_seed)
+        res = evaluate(trainer.policy, scenario, num_battles=args.battles, seed=eval_seed)
         line = (
             f"| {train_s / 60:.1f} | {trainer.frames} | {trainer.learner.num_updates} | {trainer.episodes} | "
             f"{res.success_rate} | {res.reward} | {res.ruin_number} |"
@@ -94,7 +138,8 @@ def main(argv=None) -> int:
         f"--recipe {args.recipe} ")
     lines += ["", f"Command: `OMP_NUM_THREADS={args.threads} python benchmarks/learning_maddpg.py {recipe_arg}"
                   f"--minutes {args.minutes:g} --eval-every {args.eval_every:g} --battles {args.battles} "
-                  f"--scenario {args.scenario} --seed {args.seed}`"]
+                  f"--scenario {args.scenario} --seed {args.seed}"
+                  + "".join(f" --env '{pair}'" for pair in args.env) + "`"]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
