@@ -228,6 +228,8 @@ class SwarmEnv(EnvBase):
     def set_state(self, state: dict) -> TensorDictBase:
         """Restore a snapshot of :meth:`get_state` (same ``num_envs``; any device).
 
+        (Overrides TorchRL's argument-less ``EnvBase.set_state`` stub, which raises.)
+
         Args:
             state: the dict :meth:`get_state` returned (possibly after a save/load round trip).
 

@@ -448,12 +448,13 @@ def _base_env(env: EnvBase) -> EnvBase:
 def _env_state(env: EnvBase) -> dict | None:
     """Battles in flight of the env (its ``get_state()``, e.g. ``SwarmEnv``); None otherwise."""
     base = _base_env(env)
-    return base.get_state() if hasattr(base, "get_state") and hasattr(base, "set_state") else None
+    # TorchRL's EnvBase has an argument-less set_state() stub; only a get_state() marks the pair.
+    return base.get_state() if hasattr(base, "get_state") else None
 
 
 def _load_env_state(env: EnvBase, state: dict) -> bool:
     base = _base_env(env)
-    if not hasattr(base, "set_state"):
+    if not hasattr(base, "get_state"):
         return False
     try:
         base.set_state(state)
