@@ -309,3 +309,23 @@ def test_set_state_rejects_other_batch_and_malformed_snapshots():
         env.set_state(snap)
     with pytest.raises(ValueError, match="get_state"):
         env.set_state({"battle_state": snap["battle_state"]})
+
+
+def test_collector_reset_restarts_the_battles():
+    """TorchRL's Collector.reset() copies the env's reset output in place into its buffers:
+    every output entry must be writable (no expanded views), and the battles start over."""
+    from torchrl.collectors import Collector
+
+    env = SwarmEnv("train-1", num_envs=4, seed=0)
+    collector = Collector(env, random_policy(0), frames_per_batch=16, total_frames=-1)
+    batches = iter(collector)
+    first = next(batches)
+    assert (env.battle_state.step == 4).all()
+    env.set_scenario("train-2")  # a task switch, as a curriculum or meta-trainer would do
+    collector.reset()
+    second = next(batches)
+    assert (second["next", "state"].shape == first["next", "state"].shape)
+    assert (env.battle_state.step == 4).all()  # 4 steps into the *new* battles, not 8
+    cp = torch.tensor(scenario_config("train-2").command_post)
+    assert (env.battle_state.command_post_pos == cp).all()
+    collector.shutdown()

@@ -385,8 +385,10 @@ class SwarmEnv(EnvBase):
             entries = {
                 "observation": obs[:, sl],
                 "alive": alive[:, sl],
-                "done": done.unsqueeze(1).expand(shape),
-                "terminated": terminated.unsqueeze(1).expand(shape),
+                # materialized, not expanded views: TorchRL copies outputs in place into its
+                # buffers (e.g. Collector.reset()), which a stride-0 destination refuses
+                "done": done.unsqueeze(1).expand(shape).clone(),
+                "terminated": terminated.unsqueeze(1).expand(shape).clone(),
             }
             if reward is not None:
                 entries["reward"] = reward[:, sl]
