@@ -2,6 +2,7 @@
 construction errors, partial resets, seeding, devices, scenarios and the task distribution."""
 
 import io
+
 import pytest
 import torch
 from tensordict import TensorDict
