@@ -282,14 +282,7 @@ class RewardTDPrioritizedSampler(Sampler):
         if not self._dist_valid:
             self._refresh_distribution()
         if self._total <= 0:  # every stored item is forgotten
-            if self.when_all_forgotten == "raise":
-                raise RuntimeError(
-                    f"all {self._td.n} stored items are forgotten (sampled more than psi={self.psi:g} "
-                    "times); write new data or use when_all_forgotten='reset'"
-                )
-            self._count.zero_()
-            self._rebuild_base()
-            self._refresh_distribution()
+            self._all_forgotten()
         stale = self.refresh_every > 1
         index = self._draw_stale(batch_size) if stale else self._draw(batch_size)
         if stale and math.isfinite(self.psi):
@@ -641,13 +634,7 @@ class RewardTDPrioritizedSampler(Sampler):
         redo = (count > self.psi).nonzero().squeeze(1)
         self._refresh_distribution()  # the counts' forgetting, exactly
         if self._total <= 0:
-            if self.when_all_forgotten == "raise":
-                raise RuntimeError(
-                    f"all {self._td.n} stored items are forgotten (sampled more than psi={self.psi:g} "
-                    "times); write new data or use when_all_forgotten='reset'"
-                )
-            self._count.zero_()
-            self._refresh_distribution()
+            self._all_forgotten()
             return self._draw_stale(index.numel())
         index.index_copy_(0, redo, self._draw_stale(redo.numel()))
         return index
@@ -688,6 +675,17 @@ class RewardTDPrioritizedSampler(Sampler):
     def _live_mask(self) -> torch.Tensor:
         hi = self._td.hi
         return self._td.occupied[:hi] & (self._count[:hi] <= self.psi)
+
+    def _all_forgotten(self) -> None:
+        """Every stored item is forgotten: raise, or start a new round (all counts ``m_i = 0``)."""
+        if self.when_all_forgotten == "raise":
+            raise RuntimeError(
+                f"all {self._td.n} stored items are forgotten (sampled more than psi={self.psi:g} "
+                "times); write new data or use when_all_forgotten='reset'"
+            )
+        self._count.zero_()
+        self._rebuild_base()
+        self._refresh_distribution()
 
     def _rebuild_base(self) -> None:
         self._dist_valid = False
