@@ -44,7 +44,7 @@ from uavswarm.checkpoint import (
     tensordict_to_plain,
 )
 from uavswarm.maddpg.config import RecipeConfig
-from uavswarm.maddpg.evaluation import EPISODE_KEYS, EvalResult, episode_metrics, evaluate
+from uavswarm.maddpg.evaluation import EPISODE_KEYS, EvalResult, _base_env, episode_metrics, evaluate
 from uavswarm.maddpg.learner import MADDPGLearner
 from uavswarm.maddpg.replay_factory import add_team_reward, make_replay_buffer, transition_keys
 
@@ -439,12 +439,6 @@ class MADDPGTrainer:
 
 
 # ---------------------------------------------------------------------------- env state
-def _base_env(env: EnvBase) -> EnvBase:
-    while hasattr(env, "base_env"):
-        env = env.base_env
-    return env
-
-
 def _env_state(env: EnvBase) -> dict | None:
     """Battles in flight of the env (its ``get_state()``, e.g. ``SwarmEnv``); None otherwise."""
     base = _base_env(env)
