@@ -58,6 +58,14 @@ class NetworkConfig(Config):
             depth, three, not the widths; 64 follows the original MADDPG code).
         share_actor_params: one actor network per group instead of one per UAV.
         share_critic_params: one critic network per group instead of one per UAV.
+        num_critics: critics per group, ``1`` (MADDPG, the paper) or ``2`` (twin critics as in
+            TD3: both regress to ``r + γ·min(Q'_1, Q'_2)``, the actor ascends ``Q_1``).
+        target_head: how an attack actor emits its target-number columns. ``"tanh"``: like
+            every other column (logits in ``[-1, 1]``; the env takes their argmax, so the
+            critic sees logits whose effect is a step function of them). ``"straight_through"``:
+            the one-hot of the argmax, scaled to ``±1`` — exactly the decision the env acts on —
+            with the softmax's gradient in the backward pass (the straight-through estimator;
+            see :class:`uavswarm.maddpg.models.MotionTargetHead`).
 
     Examples:
         >>> NetworkConfig().hidden
@@ -68,8 +76,12 @@ class NetworkConfig(Config):
     hidden: tuple[int, ...] | list[int] = (64, 64, 64)
     share_actor_params: bool = False
     share_critic_params: bool = False
+    num_critics: int = 1
+    target_head: str = "tanh"
 
     def check(self) -> None:
+        check_range("num_critics", self.num_critics, 1, 2)
+        check_choice("target_head", self.target_head, ("tanh", "straight_through"))
         self.hidden = tuple(self.hidden)
         if len(self.hidden) == 0:
             raise ConfigError("hidden=() must list at least one layer width")
@@ -94,6 +106,15 @@ class MADDPGConfig(Config):
             priority, ``"max"`` (TorchRL's PER default) or ``"mean"``.
         use_is_weights: weight the losses by the sampler's importance weights when it
             returns them (PER with β).
+        target_noise: std of the Gaussian noise added to the target actors' actions in the
+            critic target (TD3's target policy smoothing); ``0`` (the paper's MADDPG) disables it.
+        target_noise_clip: the smoothing noise is clipped to ``±target_noise_clip`` (and the
+            noisy action to the action box ``[-1, 1]``).
+        policy_delay: the actors (and the soft target update) step once every
+            ``policy_delay`` critic steps (TD3: 2; the paper's MADDPG: 1).
+        actor_preact_l2: weight of an L2 penalty on the actors' pre-tanh motion outputs
+            (turn rate and acceleration), added to the actor loss; it keeps the deterministic
+            policy off the saturated, zero-gradient ends of tanh (bang-bang turns). ``0``: off.
 
     Examples:
         >>> MADDPGConfig().gamma
@@ -110,8 +131,16 @@ class MADDPGConfig(Config):
     loss_function: str = "l2"
     td_error_reduction: str = "max"
     use_is_weights: bool = True
+    target_noise: float = 0.0
+    target_noise_clip: float = 0.5
+    policy_delay: int = 1
+    actor_preact_l2: float = 0.0
 
     def check(self) -> None:
+        check_range("actor_preact_l2", self.actor_preact_l2, 0.0)
+        check_range("target_noise", self.target_noise, 0.0)
+        check_range("target_noise_clip", self.target_noise_clip, 0.0)
+        check_range("policy_delay", self.policy_delay, 1)
         check_range("gamma", self.gamma, 0.0, 1.0)
         check_range("actor_lr", self.actor_lr, 0.0, low_open=True)
         check_range("critic_lr", self.critic_lr, 0.0, low_open=True)
@@ -138,6 +167,11 @@ class ExplorationConfig(Config):
         theta, sigma, mu, dt: OU parameters.
         eps_init, eps_end: noise scale at the start / end of annealing.
         annealing_frames: frames over which ``eps`` decays; 0 keeps ``eps_init``.
+        target_flip: per UAV and step, the probability (times the annealed ``eps``) that an
+            attack UAV's target choice is replaced by a uniformly random one during
+            collection — discrete exploration of the target number, which additive noise on
+            ``±1`` one-hot columns (``target_head = "straight_through"``) would almost never
+            flip. ``0``: off.
     """
 
     theta: float = 0.15
@@ -147,8 +181,10 @@ class ExplorationConfig(Config):
     eps_init: float = 1.0
     eps_end: float = 0.1
     annealing_frames: int = 1_000_000
+    target_flip: float = 0.0
 
     def check(self) -> None:
+        check_range("target_flip", self.target_flip, 0.0, 1.0)
         check_range("theta", self.theta, 0.0)
         check_range("sigma", self.sigma, 0.0)
         check_range("dt", self.dt, 0.0, low_open=True)

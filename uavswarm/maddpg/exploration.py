@@ -8,18 +8,25 @@ shapes would overwrite each other's process. :class:`GroupOUNoise` names that st
 iteration per frame. The noise is reset where the env's ``"is_init"`` flag (TorchRL's
 ``InitTracker``) marks a new battle, and the process only acts in exploration mode RANDOM —
 evaluation under ``set_exploration_type(DETERMINISTIC)`` is noise-free.
+:class:`TargetChoiceNoise` (``target_flip > 0``) adds discrete exploration of the attack UAVs'
+target number on top: with probability ``target_flip·eps`` a UAV's target columns become the
+``±1`` one-hot of a uniformly random target.
 """
 
 from __future__ import annotations
 
 import torch
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from torch import nn
 from torchrl.data import TensorSpec
+from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
 from uavswarm.maddpg.config import ExplorationConfig
+from uavswarm.maddpg.models import MOTION_DIM
 
-__all__ = ["GroupOUNoise", "build_exploration_policy"]
+__all__ = ["GroupOUNoise", "TargetChoiceNoise", "build_exploration_policy"]
 
 
 class GroupOUNoise(OrnsteinUhlenbeckProcessModule):
@@ -79,6 +86,55 @@ class GroupOUNoise(OrnsteinUhlenbeckProcessModule):
         self.eps.data.copy_(torch.maximum(self.eps_end, self.eps - decrement))
 
 
+class TargetChoiceNoise(TensorDictModuleBase):
+    """Random target choices for a group's target columns during collection (ε-greedy on the argmax).
+
+    Each UAV's target columns (after the first ``n_motion``) are, with probability
+    ``prob·eps``, replaced by ``2·onehot(k) − 1`` for a uniformly random target ``k``;
+    otherwise by the ``±1`` one-hot of their current argmax (the choice the env makes anyway,
+    so the critic sees what was engaged). ``eps`` is the group's OU noise scale, annealed with
+    it. Acts only in exploration mode RANDOM (the collector), like the OU noise.
+
+    Args:
+        group: the agent group with target columns.
+        prob: flip probability at ``eps = 1``.
+        ou: the group's :class:`GroupOUNoise`, whose ``eps`` scales ``prob``.
+        n_motion: leading continuous columns, left untouched.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.data import Bounded
+        >>> from tensordict import TensorDict
+        >>> ou = GroupOUNoise(Bounded(-1, 1, (3, 8)), "attack")
+        >>> flip = TargetChoiceNoise("attack", 1.0, ou)
+        >>> td = TensorDict({"attack": TensorDict({"action": torch.zeros(4, 3, 8)}, [4, 3])}, [4])
+        >>> out = flip(td)["attack", "action"]
+        >>> sorted(out[..., 2:].unique().tolist()), (out[..., 2:] > 0).sum(-1).unique().tolist()
+        ([-1.0, 1.0], [1])
+    """
+
+    def __init__(self, group: str, prob: float, ou: GroupOUNoise, n_motion: int = 2) -> None:
+        super().__init__()
+        self.group = group
+        self.prob = float(prob)
+        self.n_motion = int(n_motion)
+        self.__dict__["_ou"] = ou  # not a submodule: its eps is checkpointed with the OU noise
+        self.in_keys = [(group, "action")]
+        self.out_keys = [(group, "action")]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if not (exploration_type() == ExplorationType.RANDOM or exploration_type() is None):
+            return tensordict
+        key = (self.group, "action")
+        action = tensordict.get(key)
+        motion, logits = action[..., : self.n_motion], action[..., self.n_motion :]
+        k = logits.shape[-1]
+        flip = torch.rand(logits.shape[:-1], device=action.device) < self.prob * float(self._ou.eps)
+        choice = torch.where(flip, torch.randint_like(flip, k, dtype=torch.long), logits.argmax(-1))
+        one_hot = nn.functional.one_hot(choice, k).to(action.dtype) * 2 - 1
+        return tensordict.set(key, torch.cat((motion, one_hot), dim=-1))
+
+
 def build_exploration_policy(
     actors: dict[str, TensorDictModule],
     action_specs: dict[str, TensorSpec],
@@ -95,9 +151,18 @@ def build_exploration_policy(
 
     Returns:
         ``(policy, exploration_policy, {group: GroupOUNoise})``; both policies share the
-        actors' parameters.
+        actors' parameters. With ``cfg.target_flip > 0`` the exploration policy ends with a
+        :class:`TargetChoiceNoise` for each group that has target columns.
     """
+    cfg = cfg or ExplorationConfig()
     policy = TensorDictSequential(*actors.values())
     noises = {g: GroupOUNoise(action_specs[g], g, cfg, device=device) for g in actors}
-    exploration_policy = TensorDictSequential(policy, *noises.values())
+    steps = list(noises.values())
+    if cfg.target_flip > 0:
+        steps += [
+            TargetChoiceNoise(g, cfg.target_flip, noises[g], MOTION_DIM)
+            for g in actors
+            if action_specs[g].shape[-1] > MOTION_DIM
+        ]
+    exploration_policy = TensorDictSequential(policy, *steps)
     return policy, exploration_policy, noises

@@ -75,6 +75,9 @@ class MADDPGLearner(nn.Module):
             loss_function=self.cfg.loss_function,
             td_error_reduction=self.cfg.td_error_reduction,
             tau=self.cfg.tau,
+            target_noise=self.cfg.target_noise,
+            target_noise_clip=self.cfg.target_noise_clip,
+            actor_preact_l2=self.cfg.actor_preact_l2,
         )
         self.policy, self.exploration_policy, noises = build_exploration_policy(
             dict(self.actors), dict(action_specs), exploration, device=self.device
@@ -135,7 +138,8 @@ class MADDPGLearner(nn.Module):
 
     # ------------------------------------------------------------------ training step
     def update(self, batch: TensorDictBase) -> TensorDict:
-        """One gradient step of every actor and critic on ``batch``, then the soft update.
+        """One gradient step of every critic on ``batch`` and, every ``policy_delay``-th call
+        (each call with the paper's default of 1), of every actor followed by the soft update.
 
         The batch gets ``"td_error"`` (one ``|δ|`` per transition) so the caller can pass it
         to ``replay_buffer.update_tensordict_priority(batch)``.
@@ -150,10 +154,11 @@ class MADDPGLearner(nn.Module):
         if self.cfg.max_grad_norm > 0:
             for opt in (self.actor_optimizer, self.critic_optimizer):
                 torch.nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], self.cfg.max_grad_norm)
-        self.actor_optimizer.step()
         self.critic_optimizer.step()
-        self.loss_module.update_targets()
         self.num_updates += 1
+        if self.num_updates % self.cfg.policy_delay == 0:
+            self.actor_optimizer.step()
+            self.loss_module.update_targets()
         return out.detach()
 
     def step_exploration(self, frames: int) -> None:

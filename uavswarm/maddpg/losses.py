@@ -14,6 +14,14 @@ group, keyed by nested keys (``(group, "state_action_value")``, ``(group, "rewar
 * **Priorities**: ``(group, "td_error")`` holds ``|δ|`` per UAV (eq. 21 uses ``|δ|``;
   ``DDPGLoss`` writes ``δ²``, which ranks the same but weights PER differently); destroyed
   UAVs (masked out of the losses) get ``0``, so their untrained values never set a priority.
+* **TD3 options** (off by default, the paper's MADDPG): a critic with ``K = 2`` value
+  columns (:class:`uavswarm.maddpg.models.StackedCritics`) is a pair of twin critics — each
+  regresses to ``r + γ·min_k Q'_k``, the actor and the priorities read ``Q_1``;
+  ``target_noise`` adds clipped Gaussian noise to the target actions (target policy
+  smoothing).
+* **Actor pre-activation penalty** (``actor_preact_l2``, off by default): ``λ·mean(x²)`` of the
+  pre-tanh motion outputs ``x = atanh(a)`` is added to the actor loss, so the policy does not
+  drift onto the flat ends of tanh where the critic's gradient can no longer move it.
 * **Functional parameters**: both losses accept explicit actor/critic parameters
   (``TensorDict.from_module`` layout) so the meta-trainer can differentiate through adapted
   parameters ``ξ'``.
@@ -32,6 +40,8 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.utils import distance_loss
+
+from uavswarm.maddpg.models import MOTION_DIM
 
 __all__ = ["MADDPGGroupLoss", "MADDPGLoss"]
 
@@ -52,6 +62,12 @@ class MADDPGGroupLoss(DDPGLoss):
         loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
         mask_key: per-UAV validity mask (destroyed UAVs contribute no loss); ``None``
             disables masking. Missing in a batch = no masking.
+        target_noise: std of the clipped Gaussian noise on every target action in the critic
+            target (TD3's target policy smoothing); ``0`` disables it.
+        target_noise_clip: clip of that noise; the noisy action is clipped to ``[-1, 1]``.
+        actor_preact_l2: weight of the L2 penalty on the pre-tanh motion columns (the first
+            ``n_motion``) of this group's actions in the actor loss; ``0`` disables it.
+        n_motion: number of leading continuous (tanh) action columns.
 
     Examples:
         >>> from uavswarm.maddpg.models import GroupSpec, build_actor, build_critic
@@ -71,6 +87,10 @@ class MADDPGGroupLoss(DDPGLoss):
         gamma: float = 0.95,
         loss_function: str = "l2",
         mask_key=("alive",),
+        target_noise: float = 0.0,
+        target_noise_clip: float = 0.5,
+        actor_preact_l2: float = 0.0,
+        n_motion: int = MOTION_DIM,
     ) -> None:
         super().__init__(
             actor_network,
@@ -80,6 +100,10 @@ class MADDPGGroupLoss(DDPGLoss):
             delay_value=True,
         )
         self.group = group
+        self.target_noise = float(target_noise)
+        self.target_noise_clip = float(target_noise_clip)
+        self.actor_preact_l2 = float(actor_preact_l2)
+        self.n_motion = int(n_motion)
         self.set_keys(
             state_action_value=(group, "state_action_value"),
             reward=(group, "reward"),
@@ -110,16 +134,27 @@ class MADDPGGroupLoss(DDPGLoss):
 
     @torch.no_grad()
     def next_target_actions(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """A shallow copy of ``tensordict["next"]`` with every group's *target* action ``μ'_g(o'_g)``."""
+        """A shallow copy of ``tensordict["next"]`` with every group's *target* action ``μ'_g(o'_g)``.
+
+        With ``target_noise > 0`` each action is ``clip(μ'_g(o'_g) + clip(ε, ±c), -1, 1)``,
+        ``ε ~ N(0, target_noise²)``.
+        """
         next_td = tensordict.get("next").copy()
         for peer in self._peers.values():
             with peer.target_actor_network_params.to_module(peer.actor_network, preserve_module_state=False):
                 peer.actor_network(next_td)  # writes (peer_group, "action") under "next"
+            if self.target_noise > 0:
+                key = (peer.group, "action")
+                action = next_td.get(key)
+                noise = (torch.randn_like(action) * self.target_noise).clamp(-self.target_noise_clip, self.target_noise_clip)
+                next_td.set(key, (action + noise).clamp(-1.0, 1.0))
         return next_td
 
     @torch.no_grad()
     def target_next_value(self, tensordict: TensorDictBase, next_td: TensorDictBase | None = None) -> torch.Tensor:
         """``Q'_i(s', μ'_1(o'_1), …, μ'_N(o'_N))`` for this group's UAVs, ``(B, n_group, 1)``.
+
+        With twin critics it is the smaller of the two target critics' values.
 
         Args:
             tensordict: the joint minibatch.
@@ -129,7 +164,7 @@ class MADDPGGroupLoss(DDPGLoss):
         next_td = (self.next_target_actions(tensordict) if next_td is None else next_td).copy()
         with self.target_value_network_params.to_module(self.value_network, preserve_module_state=False):
             self.value_network(next_td)
-        return next_td.get(self.tensor_keys.state_action_value)
+        return next_td.get(self.tensor_keys.state_action_value).amin(-1, keepdim=True)
 
     def loss_value(
         self,
@@ -149,10 +184,13 @@ class MADDPGGroupLoss(DDPGLoss):
         params = self.value_network_params if value_params is None else value_params
         with params.to_module(self.value_network, preserve_module_state=False):
             self.value_network(td_copy)
-        pred_val = td_copy.get(self.tensor_keys.state_action_value).squeeze(-1)  # (B, n)
+        pred_vals = td_copy.get(self.tensor_keys.state_action_value)  # (B, n, K): K critics
         next_value = self.target_next_value(tensordict, next_td)  # (B, n, 1)
-        target_value = self.value_estimator.value_estimate(tensordict, next_value=next_value).squeeze(-1)
-        loss_value = distance_loss(pred_val, target_value, loss_function=self.loss_function)
+        target_value = self.value_estimator.value_estimate(tensordict, next_value=next_value)  # (B, n, 1)
+        loss_value = distance_loss(
+            pred_vals, target_value.expand_as(pred_vals), loss_function=self.loss_function
+        ).sum(-1)  # (B, n): the critics' losses summed
+        pred_val, target_value = pred_vals[..., 0], target_value.squeeze(-1)  # the first critic sets |δ|
         td_error = (pred_val - target_value).detach().abs()  # (B, n), |δ| as in eq. 21
         if self.loss_mask_key is not None:
             # A destroyed UAV's untrained (masked) Q must not set the transition's priority.
@@ -190,7 +228,12 @@ class MADDPGGroupLoss(DDPGLoss):
         v_params = self._cached_detached_value_params if value_params is None else value_params.detach()
         with v_params.to_module(self.value_network, preserve_module_state=False):
             td_copy = self.value_network(td_copy)
-        loss_actor = -td_copy.get(self.tensor_keys.state_action_value).squeeze(-1)  # (B, n)
+        loss_actor = -td_copy.get(self.tensor_keys.state_action_value)[..., 0]  # (B, n): the first critic
+        if self.actor_preact_l2 > 0:
+            motion = td_copy.get((self.group, "action"))[..., : self.n_motion]
+            bound = 1.0 - torch.finfo(motion.dtype).eps
+            preact = torch.atanh(motion.clamp(-bound, bound))  # the MLP's output before tanh
+            loss_actor = loss_actor + self.actor_preact_l2 * preact.pow(2).mean(-1)
         return self._reduce_loss(loss_actor, tensordict=tensordict, weights=weights), {}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
@@ -210,6 +253,9 @@ class MADDPGLoss(nn.Module):
         td_error_reduction: ``"max"`` or ``"mean"`` over all UAVs of all groups of a
             transition's ``|δ|``, written to the root ``"td_error"``.
         tau: soft-update rate of the target networks.
+        target_noise, target_noise_clip: TD3's target policy smoothing (see
+            :class:`MADDPGGroupLoss`); ``0`` disables it.
+        actor_preact_l2: the actors' pre-tanh motion penalty (see :class:`MADDPGGroupLoss`).
 
     Examples:
         >>> from uavswarm.maddpg.models import GroupSpec, build_actor, build_critic
@@ -229,6 +275,9 @@ class MADDPGLoss(nn.Module):
         loss_function: str = "l2",
         td_error_reduction: str = "max",
         tau: float = 0.01,
+        target_noise: float = 0.0,
+        target_noise_clip: float = 0.5,
+        actor_preact_l2: float = 0.0,
     ) -> None:
         super().__init__()
         if list(actors) != list(critics):
@@ -238,7 +287,16 @@ class MADDPGLoss(nn.Module):
         self.groups = list(actors)
         self.group_losses = nn.ModuleDict(
             {
-                g: MADDPGGroupLoss(actors[g], critics[g], group=g, gamma=gamma, loss_function=loss_function)
+                g: MADDPGGroupLoss(
+                    actors[g],
+                    critics[g],
+                    group=g,
+                    gamma=gamma,
+                    loss_function=loss_function,
+                    target_noise=target_noise,
+                    target_noise_clip=target_noise_clip,
+                    actor_preact_l2=actor_preact_l2,
+                )
                 for g in self.groups
             }
         )

@@ -19,7 +19,20 @@ from torchrl.modules import MultiAgentMLP
 
 from uavswarm.maddpg.config import NetworkConfig
 
-__all__ = ["GroupSpec", "JointStateAction", "build_actor", "build_critic", "group_specs_from_env"]
+__all__ = [
+    "MOTION_DIM",
+    "GroupSpec",
+    "JointStateAction",
+    "MotionTargetHead",
+    "StackedCritics",
+    "build_actor",
+    "build_critic",
+    "group_specs_from_env",
+]
+
+#: Leading action columns that are continuous controls (turn rate, acceleration) in every
+#: group; an attack UAV's remaining columns are its target-number columns (argmax in the env).
+MOTION_DIM = 2
 
 
 class GroupSpec:
@@ -61,10 +74,41 @@ def group_specs_from_env(env) -> tuple[dict[str, GroupSpec], int]:
     return groups, state_dim
 
 
+class MotionTargetHead(nn.Module):
+    """Output layer of an attack actor: tanh motion columns, straight-through one-hot target columns.
+
+    Forward: ``tanh`` on the first ``n_motion`` columns; on the rest, ``2·onehot(argmax) − 1``
+    — the target the env will engage, as the critic should see it. Backward: the target
+    columns pass the gradient of ``2·softmax − 1`` (the straight-through estimator), so the
+    critic's preference between targets reaches the logits.
+
+    Args:
+        n_motion: number of leading continuous columns.
+
+    Examples:
+        >>> head = MotionTargetHead(2)
+        >>> head(torch.tensor([[0.0, 10.0, 0.3, 2.0, -1.0]])).tolist()
+        [[0.0, 1.0, -1.0, 1.0, -1.0]]
+    """
+
+    def __init__(self, n_motion: int = MOTION_DIM) -> None:
+        super().__init__()
+        self.n_motion = n_motion
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        motion, logits = x[..., : self.n_motion], x[..., self.n_motion :]
+        soft = torch.softmax(logits, dim=-1)
+        hard = nn.functional.one_hot(logits.argmax(-1), logits.shape[-1]).to(soft.dtype)
+        return torch.cat((torch.tanh(motion), 2 * (hard + (soft - soft.detach())) - 1), dim=-1)
+
+
 def build_actor(
     group: str, spec: GroupSpec, cfg: NetworkConfig | None = None, device: torch.device | str | None = None
 ) -> TensorDictModule:
     """A group's deterministic policy ``μ(o_i) ∈ [-1, 1]^A`` for each UAV ``i`` of the group.
+
+    The output layer is ``tanh``, or :class:`MotionTargetHead` for a group with target columns
+    when ``cfg.target_head == "straight_through"``.
 
     Args:
         group: group name (``"detect"`` or ``"attack"``).
@@ -84,6 +128,8 @@ def build_actor(
         torch.Size([5, 4, 2])
     """
     cfg = cfg or NetworkConfig()
+    has_targets = spec.action_dim > MOTION_DIM
+    head = MotionTargetHead(MOTION_DIM) if cfg.target_head == "straight_through" and has_targets else nn.Tanh()
     net = nn.Sequential(
         MultiAgentMLP(
             n_agent_inputs=spec.obs_dim,
@@ -95,8 +141,8 @@ def build_actor(
             activation_class=nn.ReLU,
             device=device,
         ),
-        # tanh maps onto the env's Bounded [-1, 1] action box exactly (no clipping needed).
-        nn.Tanh(),
+        # tanh (or the straight-through head) maps onto the env's Bounded [-1, 1] box exactly.
+        head,
     )
     return TensorDictModule(net, in_keys=[(group, "observation")], out_keys=[(group, "action")])
 
@@ -121,6 +167,29 @@ class JointStateAction(nn.Module):
         return joint.unsqueeze(-2).expand(*joint.shape[:-1], self.n_agents, joint.shape[-1])
 
 
+class StackedCritics(nn.Module):
+    """Independent critics on the same input, their values side by side: ``(*B, n, 1)`` each → ``(*B, n, K)``.
+
+    Twin critics (TD3) as one module, so the loss, the target copies and the soft update treat
+    them like a single critic; column ``k`` is critic ``k``.
+
+    Args:
+        nets: the ``K`` critics, each mapping ``(*B, n, D)`` to ``(*B, n, 1)``.
+
+    Examples:
+        >>> twins = StackedCritics([nn.Linear(3, 1), nn.Linear(3, 1)])
+        >>> twins(torch.zeros(5, 2, 3)).shape
+        torch.Size([5, 2, 2])
+    """
+
+    def __init__(self, nets: Sequence[nn.Module]) -> None:
+        super().__init__()
+        self.nets = nn.ModuleList(nets)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([net(x) for net in self.nets], dim=-1)
+
+
 def build_critic(
     group: str,
     groups: Mapping[str, GroupSpec],
@@ -142,7 +211,8 @@ def build_critic(
 
     Returns:
         A ``TensorDictSequential`` reading ``"state"`` and ``(g, "action")`` for every ``g``,
-        writing ``(group, "state_action_value")`` ``(*B, n_group, 1)``.
+        writing ``(group, "state_action_value")`` ``(*B, n_group, K)``, ``K = cfg.num_critics``
+        independent critics (``K = 2``: TD3's twins, see :class:`StackedCritics`).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -159,8 +229,8 @@ def build_critic(
     joint_dim = state_dim + sum(g.n_agents * g.action_dim for g in groups.values())
     in_keys: Sequence = ["state", *[(g, "action") for g in groups]]
     joint = TensorDictModule(JointStateAction(spec.n_agents), in_keys=in_keys, out_keys=[(group, "critic_input")])
-    head = TensorDictModule(
-        MultiAgentMLP(
+    def q_net() -> MultiAgentMLP:
+        return MultiAgentMLP(
             n_agent_inputs=joint_dim,
             n_agent_outputs=1,
             n_agents=spec.n_agents,
@@ -169,8 +239,8 @@ def build_critic(
             num_cells=list(cfg.hidden),
             activation_class=nn.ReLU,
             device=device,
-        ),
-        in_keys=[(group, "critic_input")],
-        out_keys=[(group, "state_action_value")],
-    )
+        )
+
+    net = q_net() if cfg.num_critics == 1 else StackedCritics([q_net() for _ in range(cfg.num_critics)])
+    head = TensorDictModule(net, in_keys=[(group, "critic_input")], out_keys=[(group, "state_action_value")])
     return TensorDictSequential(joint, head)

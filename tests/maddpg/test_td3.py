@@ -1,0 +1,217 @@
+"""TD3 options of the MADDPG learner: twin critics, target policy smoothing, policy delay."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tests.maddpg.maddpg_synthetic import GROUPS, STATE_DIM, action_specs, make_batch
+
+from uavswarm.config import ConfigError
+from uavswarm.maddpg.config import MADDPGConfig, NetworkConfig
+from uavswarm.maddpg.learner import MADDPGLearner
+from uavswarm.maddpg.models import build_critic
+
+
+def make_learner(seed: int = 0, num_critics: int = 1, **cfg) -> MADDPGLearner:
+    torch.manual_seed(seed)
+    return MADDPGLearner(
+        GROUPS, STATE_DIM, action_specs(), maddpg=MADDPGConfig(**cfg), network=NetworkConfig(num_critics=num_critics)
+    )
+
+
+def test_twin_critic_has_two_independent_columns():
+    """num_critics=2 gives (B, n, 2) values from two networks with separate parameters."""
+    torch.manual_seed(0)
+    critic = build_critic("attack", GROUPS, STATE_DIM, NetworkConfig(num_critics=2))
+    q = critic(make_batch(8))["attack", "state_action_value"]
+    assert q.shape == (8, 3, 2)
+    assert not torch.allclose(q[..., 0], q[..., 1])
+    single = build_critic("attack", GROUPS, STATE_DIM)
+    assert sum(p.numel() for p in critic.parameters()) == 2 * sum(p.numel() for p in single.parameters())
+
+
+def test_twin_target_is_the_smaller_target_critic():
+    """The TD target reads min(Q'_1, Q'_2) of the target critics, column by column."""
+    learner = make_learner(num_critics=2)
+    loss = learner.loss_module.group_losses["detect"]
+    td = make_batch(16)
+    next_td = loss.next_target_actions(td)
+    with torch.no_grad(), loss.target_value_network_params.to_module(loss.value_network):
+        both = loss.value_network(next_td.copy())["detect", "state_action_value"]
+    assert both.shape == (16, 4, 2)
+    assert (both[..., 0] != both[..., 1]).all()
+    torch.testing.assert_close(loss.target_next_value(td, next_td), both.amin(-1, keepdim=True))
+
+
+def test_twin_critics_both_regress_and_actor_reads_the_first():
+    """Each critic gets a gradient from loss_value; loss_actor is -Q_1 (Q_2 does not enter)."""
+    learner = make_learner(num_critics=2)
+    td = make_batch(16)
+    out = learner.loss(td.clone())
+    nets = learner.critics["detect"][1].module.nets
+    for net in nets:
+        grads = torch.autograd.grad(out["loss_value_detect"], list(net.parameters()), retain_graph=True)
+        assert sum(g.abs().sum() for g in grads) > 0
+    # Shifting the second critic's output layer leaves the actor loss unchanged.
+    with torch.no_grad():
+        list(nets[1].parameters())[-1].add_(5.0)
+    torch.testing.assert_close(learner.loss(td.clone())["loss_actor_detect"], out["loss_actor_detect"])
+    # ...but it changes the critics' regression loss.
+    assert not torch.allclose(learner.loss(td.clone())["loss_value_detect"], out["loss_value_detect"])
+
+
+def test_target_smoothing_noise_is_clipped_and_boxed():
+    """target_noise adds Gaussian noise within ±clip to every target action, kept inside [-1, 1]."""
+    clean = make_learner()
+    noisy = make_learner(target_noise=0.3, target_noise_clip=0.1)
+    noisy.load_state_dict(clean.state_dict())
+    td = make_batch(256)
+    a = clean.loss_module.group_losses["detect"].next_target_actions(td)
+    torch.manual_seed(1)
+    b = noisy.loss_module.group_losses["detect"].next_target_actions(td)
+    for g in GROUPS:
+        diff = b[g, "action"] - a[g, "action"]
+        inside = a[g, "action"].abs() < 0.9  # away from the box edge the full noise shows
+        assert diff.abs().max() <= 0.1 + 1e-6
+        assert diff[inside].abs().mean() > 0.05  # σ = 0.3 clipped at 0.1: mostly at the clip
+        assert b[g, "action"].abs().max() <= 1.0
+    # without noise the targets are the target actors' own actions, deterministically
+    again = clean.loss_module.group_losses["detect"].next_target_actions(td)
+    for g in GROUPS:
+        torch.testing.assert_close(again[g, "action"], a[g, "action"])
+
+
+def test_policy_delay_steps_actors_and_targets_every_kth_update():
+    """policy_delay=2: update 1 moves only the critics; update 2 moves actors and target networks."""
+    learner = make_learner(policy_delay=2)
+
+    def snap():
+        return (
+            torch.cat([p.detach().flatten().clone() for p in learner.actors.parameters()]),
+            torch.cat([p.detach().flatten().clone() for p in learner.critics.parameters()]),
+            learner.loss_module.group_losses["attack"].target_value_network_params.clone(),
+        )
+
+    actor0, critic0, target0 = snap()
+    learner.update(make_batch(32))
+    actor1, critic1, target1 = snap()
+    torch.testing.assert_close(actor1, actor0)
+    assert not torch.allclose(critic1, critic0)
+    assert (target1 == target0).all()
+    learner.update(make_batch(32))
+    actor2, critic2, target2 = snap()
+    assert not torch.allclose(actor2, actor1)
+    assert not (target2 == target1).all()
+    assert learner.num_updates == 2
+
+
+def test_td3_learner_fits_a_fixed_batch():
+    """With all three options on, the critic loss still falls by >10x on a fixed batch."""
+    learner = make_learner(num_critics=2, target_noise=0.2, policy_delay=2)
+    fixed = make_batch(64)
+    first = learner.update(fixed.clone())
+    for _ in range(150):
+        last = learner.update(fixed.clone())
+    assert torch.isfinite(last["loss"])
+    assert last["loss_value"] < first["loss_value"] / 10
+
+
+@pytest.mark.parametrize(
+    "section, key, value",
+    [("network", "num_critics", 3), ("network", "num_critics", 0), ("maddpg", "policy_delay", 0),
+     ("maddpg", "target_noise", -0.1), ("maddpg", "target_noise_clip", -1.0)],
+)
+def test_bad_td3_values_are_refused(section, key, value):
+    cls = NetworkConfig if section == "network" else MADDPGConfig
+    with pytest.raises(ConfigError, match=key):
+        cls(**{key: value})
+
+
+# ---------------------------------------------------------------- discrete target choice
+
+
+def test_straight_through_head_forward_is_the_argmax_and_backward_the_softmax():
+    """Forward: ±1 one-hot of the argmax (motion through tanh); backward: d(2·softmax − 1)."""
+    from uavswarm.maddpg.models import MotionTargetHead
+
+    head = MotionTargetHead(2)
+    x = torch.tensor([[0.3, -0.2, 0.1, 1.5, -0.4, 0.0]], requires_grad=True)
+    y = head(x)
+    torch.testing.assert_close(y[0, :2], torch.tanh(x[0, :2]).detach())
+    assert y[0, 2:].tolist() == [-1.0, 1.0, -1.0, -1.0]
+    w = torch.tensor([0.0, 0.0, 1.0, -2.0, 0.5, 3.0])
+    (grad,) = torch.autograd.grad((y * w).sum(), x)
+    logits = x.detach()[0, 2:].requires_grad_(True)
+    (ref,) = torch.autograd.grad(((2 * torch.softmax(logits, -1) - 1) * w[2:]).sum(), logits)
+    torch.testing.assert_close(grad[0, 2:], ref)
+
+
+def test_target_head_only_on_groups_with_target_columns():
+    """straight_through changes the attack actor's output layer and leaves the detect actor tanh."""
+    from uavswarm.maddpg.models import MotionTargetHead, build_actor
+
+    cfg = NetworkConfig(target_head="straight_through")
+    attack = build_actor("attack", GROUPS["attack"], cfg)
+    detect = build_actor("detect", GROUPS["detect"], cfg)
+    assert isinstance(attack.module[1], MotionTargetHead)
+    assert isinstance(detect.module[1], torch.nn.Tanh)
+    out = attack(make_batch(16))["attack", "action"][..., 2:]
+    assert ((out == 1).sum(-1) == 1).all() and ((out == -1).sum(-1) == out.shape[-1] - 1).all()
+    with pytest.raises(ConfigError, match="target_head"):
+        NetworkConfig(target_head="gumbel")
+
+
+def test_target_flip_rate_follows_prob_times_eps_and_is_off_in_evaluation():
+    """A UAV's choice is re-drawn uniformly with probability prob·eps; deterministic mode leaves it."""
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from uavswarm.maddpg.config import ExplorationConfig
+    from uavswarm.maddpg.exploration import GroupOUNoise, TargetChoiceNoise
+
+    ou = GroupOUNoise(action_specs()["attack"], "attack", ExplorationConfig(eps_init=0.5, eps_end=0.5))
+    flip = TargetChoiceNoise("attack", 0.8, ou)
+    n, k = 20000, GROUPS["attack"].action_dim - 2
+    action = torch.full((n, 3, 2 + k), -1.0)
+    action[..., 2] = 1.0  # everyone chooses target 0
+    action[..., :2] = 0.25
+    td = TensorDict({"attack": TensorDict({"action": action.clone()}, [n, 3])}, [n])
+    torch.manual_seed(0)
+    out = flip(td.clone())["attack", "action"]
+    torch.testing.assert_close(out[..., :2], action[..., :2])
+    moved = (out[..., 2:].argmax(-1) != 0).float().mean().item()
+    # P(choice changes) = p·eps·(k−1)/k
+    expected = 0.8 * 0.5 * (k - 1) / k
+    assert abs(moved - expected) < 4 * (expected * (1 - expected) / (3 * n)) ** 0.5
+    counts = torch.bincount(out[..., 2:].argmax(-1).flatten(), minlength=k)[1:].float()
+    assert (counts / counts.mean() - 1).abs().max() < 0.1  # uniform over the other targets
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        torch.testing.assert_close(flip(td.clone())["attack", "action"], action)
+
+
+def test_exploration_policy_gets_flips_only_when_asked():
+    from uavswarm.maddpg.config import ExplorationConfig
+    from uavswarm.maddpg.exploration import TargetChoiceNoise
+
+    def flips(learner):
+        return [m for m in learner.exploration_policy.module if isinstance(m, TargetChoiceNoise)]
+
+    assert flips(make_learner()) == []
+    torch.manual_seed(0)
+    learner = MADDPGLearner(GROUPS, STATE_DIM, action_specs(), exploration=ExplorationConfig(target_flip=0.3))
+    assert [m.group for m in flips(learner)] == ["attack"]
+
+
+def test_actor_preact_penalty_adds_lambda_mean_square_of_pre_tanh_motion():
+    """loss_actor(λ) − loss_actor(0) = λ·mean(atanh(a_motion)²) per group."""
+    base, reg = make_learner(), make_learner(actor_preact_l2=0.1)
+    reg.load_state_dict(base.state_dict())
+    td = make_batch(32)
+    a, b = base.loss(td.clone()), reg.loss(td.clone())
+    for g in GROUPS:
+        x = td.clone()
+        with torch.no_grad():
+            motion = base.actors[g](x)[g, "action"][..., :2]
+        expected = 0.1 * torch.atanh(motion).pow(2).mean()
+        torch.testing.assert_close(b[f"loss_actor_{g}"] - a[f"loss_actor_{g}"], expected, rtol=1e-4, atol=1e-6)
+        torch.testing.assert_close(b[f"loss_value_{g}"], a[f"loss_value_{g}"])
