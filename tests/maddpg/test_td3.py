@@ -119,10 +119,14 @@ def test_td3_learner_fits_a_fixed_batch():
 @pytest.mark.parametrize(
     "section, key, value",
     [("network", "num_critics", 3), ("network", "num_critics", 0), ("maddpg", "policy_delay", 0),
-     ("maddpg", "target_noise", -0.1), ("maddpg", "target_noise_clip", -1.0)],
+     ("maddpg", "target_noise", -0.1), ("maddpg", "target_noise_clip", -1.0),
+     ("maddpg", "actor_preact_l2", -0.01), ("exploration", "target_flip", 1.5),
+     ("network", "egocentric", "yes")],
 )
 def test_bad_td3_values_are_refused(section, key, value):
-    cls = NetworkConfig if section == "network" else MADDPGConfig
+    from uavswarm.maddpg.config import ExplorationConfig
+
+    cls = {"network": NetworkConfig, "maddpg": MADDPGConfig, "exploration": ExplorationConfig}[section]
     with pytest.raises(ConfigError, match=key):
         cls(**{key: value})
 
@@ -215,3 +219,69 @@ def test_actor_preact_penalty_adds_lambda_mean_square_of_pre_tanh_motion():
         expected = 0.1 * torch.atanh(motion).pow(2).mean()
         torch.testing.assert_close(b[f"loss_actor_{g}"] - a[f"loss_actor_{g}"], expected, rtol=1e-4, atol=1e-6)
         torch.testing.assert_close(b[f"loss_value_{g}"], a[f"loss_value_{g}"])
+
+
+# ---------------------------------------------------------------- egocentric geometry
+
+
+def test_egocentric_features_are_bearing_and_distance_in_the_body_frame():
+    from uavswarm.maddpg.models import egocentric_features
+
+    pos = torch.tensor([0.5, 0.5])
+    east = torch.tensor([1.0, 0.0])  # heading east
+    targets = torch.tensor([[0.75, 0.5], [0.5, 0.75], [0.25, 0.5], [0.5, 0.25]])  # ahead, left, behind, right
+    f = egocentric_features(pos, east, targets).view(4, 3)
+    expected = torch.tensor([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [-1.0, 0.0, 1.0], [0.0, -1.0, 1.0]])
+    torch.testing.assert_close(f, expected, atol=1e-6, rtol=0)
+    north = torch.tensor([0.0, 1.0])  # the same targets, heading north: ahead is now "right"
+    torch.testing.assert_close(egocentric_features(pos, north, targets).view(4, 3)[0], torch.tensor([0.0, -1.0, 1.0]), atol=1e-6, rtol=0)
+    masked = egocentric_features(pos, east, targets, torch.tensor([1.0, 0.0, 1.0, 0.0])).view(4, 3)
+    assert (masked[1] == 0).all() and (masked[3] == 0).all()
+
+
+def test_actor_and_critic_egocentric_features_agree_on_a_real_battle():
+    """The actor's features (from its observation) equal the critic head's (from the state)
+    for the command post, the airport and every fire unit red has located."""
+    from uavswarm.envs import SwarmEnv
+    from uavswarm.maddpg.models import EGO_DIM, EgocentricObservation, JointStateAction
+    from uavswarm.scenario import N_DETECT, N_UAV
+
+    env = SwarmEnv("train-1", num_envs=8, seed=0)
+    td = env.reset()
+    for _ in range(150):  # the scripted doctrine flies in until red has located fire units
+        td = env.step(td.update(env.scripted_action()))["next"]
+        known = env.battle_state.fire_unit_known  # (B, F)
+        if known.any() and not known.all():
+            break
+    assert known.any()
+    for group, uavs in (("detect", range(N_DETECT)), ("attack", range(N_DETECT, N_UAV))):
+        actor_f = EgocentricObservation()(td[group, "observation"])[..., -EGO_DIM:].unflatten(-1, (5, 3))
+        head = JointStateAction(len(uavs), list(uavs))
+        critic_f = head(td["state"], td["detect", "observation"][..., :2])[..., -EGO_DIM:].unflatten(-1, (5, 3))
+        mask = torch.cat((torch.ones_like(known[:, :2]), known), -1)[:, None, :, None].expand_as(actor_f)
+        torch.testing.assert_close(actor_f[mask], critic_f[mask], atol=1e-5, rtol=1e-5)
+        assert (actor_f[~mask] == 0).all()
+
+
+def test_egocentric_learner_builds_from_the_env_and_trains_a_step():
+    from torchrl.envs.utils import step_mdp
+
+    from uavswarm.envs import SwarmEnv
+    from uavswarm.maddpg.models import EGO_DIM, EgocentricObservation
+
+    env = SwarmEnv("train-1", num_envs=16, seed=0)
+    torch.manual_seed(0)
+    learner = MADDPGLearner.from_env(env, network=NetworkConfig(egocentric=True, target_head="straight_through"))
+    assert isinstance(learner.actors["attack"].module[0], EgocentricObservation)
+    td = learner.policy(env.reset())
+    assert td["attack", "action"].shape[-1] == GROUPS_ENV_ATTACK_ACTION
+    batch = env.step(td)
+    nxt = learner.policy(step_mdp(batch).clone())
+    batch.set("next", batch["next"].update(nxt.select(*[(g, "action") for g in ("detect", "attack")])))
+    out = learner.update(batch)
+    assert torch.isfinite(out["loss"])
+    critic_in = learner.critics["attack"][0](batch.clone())["attack", "critic_input"]
+    assert critic_in.shape[-1] == env.observation_spec["state"].shape[-1] + 4 * 2 + 3 * 8 + EGO_DIM
+
+
+GROUPS_ENV_ATTACK_ACTION = 8

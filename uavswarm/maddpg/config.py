@@ -66,6 +66,12 @@ class NetworkConfig(Config):
             the one-hot of the argmax, scaled to ``±1`` — exactly the decision the env acts on —
             with the softmax's gradient in the backward pass (the straight-through estimator;
             see :class:`uavswarm.maddpg.models.MotionTargetHead`).
+        egocentric: also give every actor and critic head the body-frame geometry of its UAV
+            — ``(cos, sin)`` of the bearing relative to the heading and the distance of the
+            command post, the airport and each (known) fire unit — computed from the
+            observation (actors) or the state (critics) by a parameter-free layer
+            (:class:`uavswarm.maddpg.models.EgocentricObservation`). The env's observations
+            are unchanged; the MLPs no longer have to learn trigonometry to home in.
 
     Examples:
         >>> NetworkConfig().hidden
@@ -78,6 +84,7 @@ class NetworkConfig(Config):
     share_critic_params: bool = False
     num_critics: int = 1
     target_head: str = "tanh"
+    egocentric: bool = False
 
     def check(self) -> None:
         check_range("num_critics", self.num_critics, 1, 2)

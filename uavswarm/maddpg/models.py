@@ -18,13 +18,24 @@ from torch import nn
 from torchrl.modules import MultiAgentMLP
 
 from uavswarm.maddpg.config import NetworkConfig
+from uavswarm.scenario.config import N_FIRE_UNITS, N_UAV
+from uavswarm.scenario.observe import (
+    FIRE_UNIT_DIM,
+    FIRE_UNIT_STATE_DIM,
+    OTHER_DIM,
+    OWN_DIM,
+    STRATEGIC_DIM,
+    UAV_STATE_DIM,
+)
 
 __all__ = [
     "MOTION_DIM",
     "GroupSpec",
     "JointStateAction",
+    "EgocentricObservation",
     "MotionTargetHead",
     "StackedCritics",
+    "EGO_DIM",
     "build_actor",
     "build_critic",
     "group_specs_from_env",
@@ -33,6 +44,67 @@ __all__ = [
 #: Leading action columns that are continuous controls (turn rate, acceleration) in every
 #: group; an attack UAV's remaining columns are its target-number columns (argmax in the env).
 MOTION_DIM = 2
+
+# Where the geometry sits in an observation row and in the global state (uavswarm.scenario.observe).
+_OBS_CP = OWN_DIM  # command post x, y; the airport's follow 3 columns later
+_OBS_FU = OWN_DIM + STRATEGIC_DIM + (N_UAV - 1) * OTHER_DIM  # fire-unit blocks: known, x, y, ...
+_STATE_FU = N_UAV * UAV_STATE_DIM  # fire-unit blocks: x, y, radar on, radar destroyed, known, ...
+_STATE_CP = _STATE_FU + N_FIRE_UNITS * FIRE_UNIT_STATE_DIM
+_N_EGO_TARGETS = 2 + N_FIRE_UNITS
+#: Egocentric features per UAV: (cos, sin) of the bearing and distance of each target.
+EGO_DIM = 3 * _N_EGO_TARGETS
+
+
+def egocentric_features(
+    pos: torch.Tensor, cos_sin: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Body-frame geometry of targets: ``(cos β, sin β, 4·d)`` per target, flattened.
+
+    ``β`` is the target's bearing relative to the UAV's heading (positive to the left) and
+    ``d`` its distance, both in the observation's map units (``4·d = 1`` at a quarter map,
+    60 km). A UAV turns toward a target by the sign of ``sin β``, a function an MLP can read
+    directly instead of reconstructing it from absolute coordinates and a heading.
+
+    Args:
+        pos: ``(*B, 2)`` own position; cos_sin: ``(*B, 2)`` own ``(cos φ, sin φ)``.
+        targets: ``(*B, T, 2)`` target positions.
+        mask: optional ``(*B, T)`` 0/1 (unknown targets give zeros).
+
+    Examples:
+        >>> f = egocentric_features(torch.zeros(2), torch.tensor([0.0, 1.0]), torch.tensor([[0.0, 0.25]]))
+        >>> [round(v, 4) for v in f.tolist()]   # heading north, target straight ahead at 60 km
+        [1.0, 0.0, 1.0]
+    """
+    d = targets - pos.unsqueeze(-2)
+    c, s = cos_sin[..., :1], cos_sin[..., 1:]
+    fwd = d[..., 0] * c + d[..., 1] * s
+    left = d[..., 1] * c - d[..., 0] * s
+    dist = torch.sqrt(fwd * fwd + left * left + 1e-12)
+    feats = torch.stack((fwd / dist, left / dist, 4.0 * dist), dim=-1)  # (*B, T, 3)
+    if mask is not None:
+        feats = feats * mask.unsqueeze(-1)
+    return feats.flatten(-2)
+
+
+class EgocentricObservation(nn.Module):
+    """Append :func:`egocentric_features` of the command post, airport and known fire units to an observation.
+
+    A fixed (parameter-free) function of the UAV's own observation row, so execution stays
+    decentralized; ``(*B, n, OBS_DIM) → (*B, n, OBS_DIM + EGO_DIM)``. A destroyed UAV's
+    all-zero row gives zero features.
+
+    Examples:
+        >>> from uavswarm.scenario.observe import OBS_DIM
+        >>> EgocentricObservation()(torch.zeros(5, 3, OBS_DIM)).shape[-1] == OBS_DIM + EGO_DIM
+        True
+    """
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        fu = obs[..., _OBS_FU : _OBS_FU + N_FIRE_UNITS * FIRE_UNIT_DIM].unflatten(-1, (N_FIRE_UNITS, FIRE_UNIT_DIM))
+        targets = torch.cat((obs[..., _OBS_CP : _OBS_CP + 2].unsqueeze(-2), obs[..., _OBS_CP + 3 : _OBS_CP + 5].unsqueeze(-2), fu[..., 1:3]), -2)
+        alive = obs[..., OWN_DIM - 2 : OWN_DIM - 1]  # the own block's alive column
+        mask = torch.cat((alive.expand(*alive.shape[:-1], 2), fu[..., 0]), -1)
+        return torch.cat((obs, egocentric_features(obs[..., 0:2], obs[..., 2:4], targets, mask)), -1)
 
 
 class GroupSpec:
@@ -130,9 +202,11 @@ def build_actor(
     cfg = cfg or NetworkConfig()
     has_targets = spec.action_dim > MOTION_DIM
     head = MotionTargetHead(MOTION_DIM) if cfg.target_head == "straight_through" and has_targets else nn.Tanh()
+    layers = [EgocentricObservation()] if cfg.egocentric else []
     net = nn.Sequential(
+        *layers,
         MultiAgentMLP(
-            n_agent_inputs=spec.obs_dim,
+            n_agent_inputs=spec.obs_dim + (EGO_DIM if cfg.egocentric else 0),
             n_agent_outputs=spec.action_dim,
             n_agents=spec.n_agents,
             centralized=False,
@@ -151,6 +225,12 @@ class JointStateAction(nn.Module):
     """Concatenate the global state with every UAV's action and copy it for each critic head.
 
     ``forward(state (*B, S), *actions (*B, n_k, A_k)) -> (*B, n_agents, S + Σ_k n_k A_k)``.
+    With ``egocentric_uavs`` (the global UAV index of each head), head ``i`` also gets
+    :func:`egocentric_features` of its own UAV (``+ EGO_DIM`` columns), read from the state.
+
+    Args:
+        n_agents: number of critic heads (UAVs of the group).
+        egocentric_uavs: optional global UAV index per head.
 
     Examples:
         >>> m = JointStateAction(3)
@@ -158,13 +238,26 @@ class JointStateAction(nn.Module):
         torch.Size([2, 3, 31])
     """
 
-    def __init__(self, n_agents: int) -> None:
+    def __init__(self, n_agents: int, egocentric_uavs: Sequence[int] | None = None) -> None:
         super().__init__()
         self.n_agents = n_agents
+        if egocentric_uavs is not None and len(egocentric_uavs) != n_agents:
+            raise ValueError(f"egocentric_uavs needs one UAV index per head ({n_agents}), got {list(egocentric_uavs)}")
+        self.egocentric_uavs = None if egocentric_uavs is None else [int(i) for i in egocentric_uavs]
 
     def forward(self, state: torch.Tensor, *actions: torch.Tensor) -> torch.Tensor:
         joint = torch.cat([state, *[a.flatten(-2) for a in actions]], dim=-1)  # (*B, S + Σ n_k A_k)
-        return joint.unsqueeze(-2).expand(*joint.shape[:-1], self.n_agents, joint.shape[-1])
+        joint = joint.unsqueeze(-2).expand(*joint.shape[:-1], self.n_agents, joint.shape[-1])
+        if self.egocentric_uavs is None:
+            return joint
+        # head i also gets the body-frame geometry of its own UAV (global state layout)
+        uav = state[..., :_STATE_FU].unflatten(-1, (N_UAV, UAV_STATE_DIM))[..., self.egocentric_uavs, :]
+        fu = state[..., _STATE_FU:_STATE_CP].unflatten(-1, (N_FIRE_UNITS, FIRE_UNIT_STATE_DIM))
+        targets = torch.cat((state[..., _STATE_CP : _STATE_CP + 2].unsqueeze(-2), state[..., _STATE_CP + 3 : _STATE_CP + 5].unsqueeze(-2), fu[..., 0:2]), -2)
+        targets = targets.unsqueeze(-3).expand(*uav.shape[:-1], _N_EGO_TARGETS, 2)
+        mask = uav[..., UAV_STATE_DIM - 1 :].expand(*uav.shape[:-1], _N_EGO_TARGETS)  # alive column
+        ego = egocentric_features(uav[..., 0:2], uav[..., 2:4], targets, mask)
+        return torch.cat((joint, ego), -1)
 
 
 class StackedCritics(nn.Module):
@@ -228,7 +321,14 @@ def build_critic(
     spec = groups[group]
     joint_dim = state_dim + sum(g.n_agents * g.action_dim for g in groups.values())
     in_keys: Sequence = ["state", *[(g, "action") for g in groups]]
-    joint = TensorDictModule(JointStateAction(spec.n_agents), in_keys=in_keys, out_keys=[(group, "critic_input")])
+    ego_uavs = None
+    if cfg.egocentric:  # the groups' UAVs are numbered in ``groups`` order, as in the env
+        first = sum(groups[g].n_agents for g in list(groups)[: list(groups).index(group)])
+        ego_uavs = list(range(first, first + spec.n_agents))
+        joint_dim += EGO_DIM
+    joint = TensorDictModule(
+        JointStateAction(spec.n_agents, ego_uavs), in_keys=in_keys, out_keys=[(group, "critic_input")]
+    )
     def q_net() -> MultiAgentMLP:
         return MultiAgentMLP(
             n_agent_inputs=joint_dim,
