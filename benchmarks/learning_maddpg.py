@@ -8,7 +8,9 @@ and battle count, so the numbers are comparable on a shared machine. Evaluation 
 counted as training time.
 
 Prints (and writes with ``--out``) a Markdown table: minutes, frames, gradient updates,
-success rate, team episode reward, ruin number.
+success rate, team episode reward, ruin number; then the best of those evaluated policies
+(``MADDPGTrainer.track_best``) re-evaluated on a fresh seed, since a policy that has won may
+be lost again by later updates.
 
 ``--env KEY=VALUE`` (repeatable) changes the battle for training and evaluation alike, e.g. the
 threat-free "sanity" layout of ``docs/maddpg.md`` (command post 110 km ahead, fire units out of
@@ -117,6 +119,7 @@ def main(argv=None) -> int:
 
     def row(train_s: float) -> str:
         res = evaluate(trainer.policy, scenario, num_battles=args.battles, seed=eval_seed)
+        trainer.track_best(res)
         line = (
             f"| {train_s / 60:.1f} | {trainer.frames} | {trainer.learner.num_updates} | {trainer.episodes} | "
             f"{res.success_rate} | {res.reward} | {res.ruin_number} |"
@@ -134,6 +137,16 @@ def main(argv=None) -> int:
         if train_s >= next_eval or train_s >= budget:
             lines.append(row(train_s))
             next_eval += args.eval_every * 60
+    # The evaluations above select the best policy; a fresh seed gives an unbiased figure for it.
+    best = trainer.best
+    fresh = evaluate(trainer.best_policy(), scenario, num_battles=args.battles, seed=eval_seed + 1)
+    lines += [
+        "",
+        f"Best policy of these evaluations: from {best['frames']} frames, success {best['success_rate']:.2f} % "
+        f"(selection seed {eval_seed}); re-evaluated on seed {eval_seed + 1}: success {fresh.success_rate} %, "
+        f"reward {fresh.reward}, ruin number {fresh.ruin_number}.",
+    ]
+    print(lines[-1], flush=True)
     recipe_arg = "" if Path(args.recipe).resolve() == (ROOT / "recipes" / "maddpg_rper_forget.toml").resolve() else (
         f"--recipe {args.recipe} ")
     lines += ["", f"Command: `OMP_NUM_THREADS={args.threads} python benchmarks/learning_maddpg.py {recipe_arg}"

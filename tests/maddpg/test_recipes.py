@@ -48,6 +48,17 @@ def test_default_recipe_holds_table3():
     assert cfg.maddpg == RecipeConfig().maddpg and cfg.replay == RecipeConfig().replay
 
 
+def test_ego_recipe_is_the_default_plus_its_four_options():
+    """maddpg_rper_forget_ego.toml changes exactly the keys its header names, nothing else."""
+    ego = load_recipe(RECIPES / "maddpg_rper_forget_ego.toml")
+    default = load_recipe(RECIPES / "maddpg_rper_forget.toml")
+    assert ego.network == default.network.replace(target_head="straight_through", egocentric=True)
+    assert ego.exploration == default.exploration.replace(target_flip=0.3)
+    assert ego.maddpg == default.maddpg.replace(actor_preact_l2=0.01)
+    for table in ("train", "replay", "logger", "eval"):
+        assert getattr(ego, table) == getattr(default, table), table
+
+
 def test_every_maddpg_recipe_file_loads():
     files = sorted(RECIPES.glob("maddpg*.toml"))
     assert len(files) >= 5

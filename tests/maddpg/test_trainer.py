@@ -209,3 +209,36 @@ def test_missing_wandb_is_a_clear_error(tmp_path, monkeypatch):
     wandb_recipe = small_recipe().replace(logger=small_recipe().logger.replace(backend="wandb"))
     with pytest.raises(ImportError, match=r"pip install 'uavswarm\[wandb\]'"):
         make_logger(wandb_recipe, tmp_path / "wb")
+
+
+def test_best_policy_is_kept_from_the_best_evaluation_and_survives_a_checkpoint(tmp_path):
+    """track_best keeps the actors of the highest (success, reward) evaluation; best_policy()
+    acts with them (not with the current actors); the record round-trips through a checkpoint."""
+    from uavswarm.maddpg.evaluation import summarize
+
+    def result(success, reward):
+        n = 4
+        return summarize({"reward": torch.full((n,), reward), "success_rate": torch.full((n,), success),
+                          "ruin_number": torch.zeros(n), "detect_alive": torch.zeros(n), "attack_alive": torch.zeros(n)})
+
+    trainer = MADDPGTrainer(small_recipe(), output_dir=tmp_path, env_fn=env_fn)
+    trainer.train(frames=32, progress=False)  # a stored batch, so that a checkpoint can be written
+    obs = trainer.env.reset()
+    assert trainer.best is None
+    assert trainer.track_best(result(50.0, 1.0))
+    kept = trainer.best_policy()(obs.clone())["attack", "action"]
+    with torch.no_grad():  # the current actors move on...
+        for p in trainer.learner.actors.parameters():
+            p.add_(0.5)
+    assert not trainer.track_best(result(50.0, 0.5))  # worse reward at equal success: not kept
+    assert not trainer.track_best(result(25.0, 9.0))  # lower success: not kept
+    torch.testing.assert_close(trainer.best_policy()(obs.clone())["attack", "action"], kept)
+    current = trainer.policy(obs.clone())["attack", "action"]
+    assert not torch.allclose(current, kept)
+    assert trainer.best["success_rate"] == 50.0 and trainer.best["reward"] == 1.0
+    trainer.save_checkpoint()
+    resumed = MADDPGTrainer(small_recipe(), output_dir=tmp_path, env_fn=env_fn, resume=True)
+    torch.testing.assert_close(resumed.best_policy()(obs.clone())["attack", "action"], kept)
+    assert resumed.track_best(result(75.0, 0.0))  # a higher success replaces it
+    torch.testing.assert_close(resumed.best_policy()(obs.clone())["attack", "action"],
+                               resumed.policy(obs.clone())["attack", "action"])

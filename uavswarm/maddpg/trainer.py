@@ -25,6 +25,7 @@ continues exactly where the interrupted one stopped.
 from __future__ import annotations
 
 import collections
+import copy
 import math
 import time
 from pathlib import Path
@@ -178,6 +179,8 @@ class MADDPGTrainer:
         self.episodes = 0
         self._recent = collections.deque(maxlen=100)  # (return, win) of finished battles
         self._eval_env = None
+        #: the best periodic evaluation so far and its actors (see :meth:`track_best`)
+        self.best: dict | None = None
         if logger is None and self.output_dir is not None:
             logger = make_logger(recipe, self.output_dir)
         self.logger = logger
@@ -300,7 +303,9 @@ class MADDPGTrainer:
                 self.iterations += 1
                 last = self._iteration_metrics(losses, t1 - t0, t2 - t1)
                 if tcfg.eval_every and self.iterations % tcfg.eval_every == 0:
-                    last.update(self.evaluate().flat("eval/"))
+                    result = self.evaluate()
+                    self.track_best(result)
+                    last.update(result.flat("eval/"))
                 self._log(last)
                 if bar is not None:
                     bar.update(min(self.frames, target) - bar.n)
@@ -364,6 +369,46 @@ class MADDPGTrainer:
         return evaluate(self.policy, env=self._eval_env, num_battles=n, seed=seed)
 
     # ------------------------------------------------------------------ checkpoints
+    # ------------------------------------------------------------------ best policy
+    def track_best(self, result: EvalResult) -> bool:
+        """Keep a copy of the actors if ``result`` (an evaluation of the current policy) is the best so far.
+
+        "Best" is the highest success rate, ties broken by mean reward. The periodic
+        evaluations of :meth:`train` call this; so can a user's own evaluation loop.
+
+        Args:
+            result: the current policy's :class:`EvalResult`.
+
+        Returns:
+            Whether the current policy became the best one.
+        """
+        score = (float(result.success_rate.mean), float(result.reward.mean))
+        if self.best is not None and score <= (self.best["success_rate"], self.best["reward"]):
+            return False
+        self.best = {
+            "success_rate": score[0],
+            "reward": score[1],
+            "frames": self.frames,
+            "actors": {g: {k: v.detach().clone() for k, v in a.state_dict().items()} for g, a in self.learner.actors.items()},
+        }
+        return True
+
+    def best_policy(self):
+        """A noise-free copy of the policy with the actors of the best evaluation (see :meth:`track_best`).
+
+        The periodic evaluations select the policy; evaluate the returned one on a fresh seed
+        (or another scenario) for an unbiased figure. Without any evaluation yet it is a copy
+        of the current policy.
+
+        Examples:
+            >>> # policy = trainer.best_policy(); evaluate(policy, "train-1", seed=777)
+        """
+        policy = copy.deepcopy(self.learner.policy)
+        if self.best is not None:
+            for module, g in zip(policy.module, self.learner.actors):
+                module.load_state_dict(self.best["actors"][g])
+        return policy
+
     def state_dict(self) -> dict[str, Any]:
         """Everything but the replay buffer, as plain data (``weights_only``-loadable)."""
         return {
@@ -377,6 +422,7 @@ class MADDPGTrainer:
             "collector": {"frames": self.collector._frames, "iter": self.collector._iter},
             "carrier": tensordict_to_plain(self.collector._carrier),
             "env": _env_state(self.env),
+            "best": self.best,
         }
 
     def save_checkpoint(self, path: str | Path | None = None) -> Path:
@@ -436,6 +482,7 @@ class MADDPGTrainer:
         else:
             self.collector.reset()  # battles in flight cannot be restored: start new ones
         self._collector_iter = None
+        self.best = state.get("best")
 
 
 # ---------------------------------------------------------------------------- env state
