@@ -13,6 +13,7 @@ Examples::
     python examples/maddpg.py --frames 2000000 --output-dir runs/maddpg   # the default recipe
     python examples/maddpg.py --output-dir runs/maddpg --resume           # continue that run
     python examples/maddpg.py --recipe recipes/maddpg_per.toml --logger wandb   # W&B offline
+    python examples/maddpg.py --recipe recipes/maddpg_rper_forget_ego.toml --frames 1000000 --policy best
 """
 
 from __future__ import annotations
@@ -54,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-gif", action="store_true", help="do not film a battle of the trained policy")
     p.add_argument("--gif-steps", type=int, default=None,
                    help="film at most this many steps of the battle (default: until it ends)")
+    p.add_argument("--policy", choices=("last", "best"), default="last",
+                   help="policy to evaluate and film: the last one, or the best of the periodic noise-free "
+                        "evaluations on the training scenario (train.eval_every; default last)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -93,9 +97,19 @@ def main(argv=None) -> int:
         print(f"resuming at frame {trainer.frames} of {recipe.train.total_frames}")
     print(f"training {recipe.name} on {recipe.train.scenario} for {recipe.train.total_frames} frames -> {out}")
     trainer.train(progress=not args.no_progress)
+    policy, which = trainer.policy, "the last policy"
+    if args.policy == "best":
+        if trainer.best is None:
+            print("--policy best: no periodic evaluation ran (train.eval_every); using the last policy")
+        else:
+            policy = trainer.best_policy()
+            which = (f"the best periodic evaluation's policy (frame {trainer.best['frames']}, "
+                     f"{trainer.best['success_rate']:.1f} % on {recipe.train.scenario})")
 
     rows = [
         f"# {recipe.name}: Table 4 metrics after {trainer.frames} frames ({trainer.learner.num_updates} updates)",
+        "",
+        f"Policy: {which}.",
         "",
         f"{recipe.eval.battles} noise-free battles per scenario, seed {recipe.eval.seed}; mean ± std over battles.",
         "",
@@ -103,7 +117,7 @@ def main(argv=None) -> int:
         "|---|---|---|---|---|---|",
     ]
     for scenario in recipe.eval.scenarios:
-        res = evaluate(trainer.policy, scenario, num_battles=recipe.eval.battles, seed=recipe.eval.seed,
+        res = evaluate(policy, scenario, num_battles=recipe.eval.battles, seed=recipe.eval.seed,
                        device=trainer.device)
         rows.append(res.markdown_row(f"{scenario} MADDPG"))
         if not args.no_baselines:
@@ -126,7 +140,7 @@ def main(argv=None) -> int:
 
             env = SwarmEnv(recipe.train.scenario, num_envs=1, device=trainer.device, seed=recipe.eval.seed)
             with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-                path, last = record_episode(env, trainer.policy, out / "battle.gif", max_steps=args.gif_steps,
+                path, last = record_episode(env, policy, out / "battle.gif", max_steps=args.gif_steps,
                                             return_tensordict=True)
             if bool(last["done"].item()):
                 outcome = "red won" if bool(last["episode", "win"].item()) else "blue won"

@@ -31,7 +31,7 @@ def test_help_explains_every_option():
     proc = _run("--help")
     assert proc.returncode == 0
     for opt in ("--recipe", "--scenario", "--frames", "--seed", "--device", "--logger", "--output-dir", "--resume",
-                "--eval-battles", "--no-gif", "--gif-steps"):
+                "--eval-battles", "--no-gif", "--gif-steps", "--policy"):
         assert opt in proc.stdout
     parser = _load().build_parser()
     for action in parser._actions:
@@ -73,7 +73,9 @@ def test_tiny_run_trains_evaluates_films_and_resumes(tmp_path, capsys):
     with pytest.raises(SystemExit):  # refusing to overwrite a run without --resume
         example.main([*common, "--frames", "512", "--no-gif"])
     capsys.readouterr()
-    assert example.main([*common, "--frames", "512", "--no-gif", "--resume"]) == 0
+    assert example.main([*common, "--frames", "512", "--no-gif", "--resume", "--policy", "best"]) == 0
     text = capsys.readouterr().out
     assert "resuming at frame 256 of 512" in text
-    assert "after 512 frames" in (out / "eval.md").read_text()
+    report = (out / "eval.md").read_text()
+    assert "after 512 frames" in report
+    assert "Policy: the best periodic evaluation's policy (frame " in report  # kept across the resume
