@@ -178,7 +178,8 @@ class ExplorationConfig(Config):
             attack UAV's target choice is replaced by a uniformly random one during
             collection — discrete exploration of the target number, which additive noise on
             ``±1`` one-hot columns (``target_head = "straight_through"``) would almost never
-            flip. ``0``: off.
+            flip. Meant for that head: the stored target columns become ``±1`` one-hots, which
+            the ``"tanh"`` head never emits. ``0``: off.
     """
 
     theta: float = 0.15
