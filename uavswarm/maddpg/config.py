@@ -71,7 +71,8 @@ class NetworkConfig(Config):
             command post, the airport and each (known) fire unit — computed from the
             observation (actors) or the state (critics) by a parameter-free layer
             (:class:`uavswarm.maddpg.models.EgocentricObservation`). The env's observations
-            are unchanged; the MLPs no longer have to learn trigonometry to home in.
+            are unchanged; the MLPs no longer have to learn trigonometry to home in. Needs
+            ``SwarmEnv``'s observation and state layouts.
 
     Examples:
         >>> NetworkConfig().hidden
