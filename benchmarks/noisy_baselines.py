@@ -21,11 +21,11 @@ import sys
 import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import InitTracker, TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+from torchrl.envs.utils import ExplorationType
 
 from uavswarm.envs import SwarmEnv
 from uavswarm.maddpg.config import ExplorationConfig
-from uavswarm.maddpg.evaluation import charge_policy_module, scripted_policy_module
+from uavswarm.maddpg.evaluation import charge_policy_module, evaluate, scripted_policy_module
 from uavswarm.maddpg.exploration import GroupOUNoise, TargetChoiceNoise
 
 POLICIES = {"charge": charge_policy_module, "scripted": scripted_policy_module}
@@ -53,19 +53,9 @@ def noisy_win_rate(policy_name: str, scenario: str, sigma: float, flip: float, b
     modules = [POLICIES[policy_name](env), *noises.values()]
     if flip > 0:
         modules.append(TargetChoiceNoise("attack", flip, noises["attack"]))
-    policy = TensorDictSequential(*modules)
-    td = env.reset()
-    done = torch.zeros(battles, dtype=torch.bool)
-    win = torch.zeros(battles, dtype=torch.bool)
-    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
-        while not done.all():
-            td = env.step(policy(td))
-            nxt = td["next"]
-            ended = nxt["done"].reshape(battles) & ~done
-            win |= ended & nxt["episode", "win"].reshape(battles).bool()
-            done |= ended
-            td = step_mdp(td)
-    return 100.0 * win.float().mean().item()
+    result = evaluate(TensorDictSequential(*modules), env=env, num_battles=battles, seed=seed,
+                      exploration_type=ExplorationType.RANDOM)
+    return result.success_rate.mean
 
 
 def main(argv=None) -> int:

@@ -155,3 +155,28 @@ def test_charge_baseline_flies_straight_and_targets_the_command_post():
     assert far.success_rate.mean <= 10.0
     assert list(BASELINES) == ["random", "charge", "scripted"]
     assert f"| train-1 | charge | {near.reward} | {near.success_rate} |" in baseline_table(("train-1",), num_battles=64, seed=0)
+
+
+def test_evaluate_runs_noise_modules_only_in_random_exploration_mode():
+    """exploration_type=RANDOM lets OU noise act (the open-loop charge then rarely wins);
+    the default DETERMINISTIC run of the same noisy policy equals the noise-free charge."""
+    from tensordict.nn import TensorDictSequential
+    from torchrl.envs import InitTracker, TransformedEnv
+    from torchrl.envs.utils import ExplorationType
+
+    from uavswarm.envs import SwarmEnv
+    from uavswarm.maddpg.config import ExplorationConfig
+    from uavswarm.maddpg.evaluation import charge_policy_module, evaluate
+    from uavswarm.maddpg.exploration import GroupOUNoise
+
+    env = TransformedEnv(SwarmEnv("train-1", num_envs=64, seed=3), InitTracker())
+    cfg = ExplorationConfig(sigma=0.2, eps_init=1.0, eps_end=1.0)
+    noisy = TensorDictSequential(
+        charge_policy_module(env), *[GroupOUNoise(env.full_action_spec[g, "action"], g, cfg) for g in ("detect", "attack")]
+    )
+    torch.manual_seed(0)
+    clean = evaluate(charge_policy_module, env=env, num_battles=64, seed=3)
+    quiet = evaluate(noisy, env=env, num_battles=64, seed=3)
+    loud = evaluate(noisy, env=env, num_battles=64, seed=3, exploration_type=ExplorationType.RANDOM)
+    assert quiet.success_rate.mean == clean.success_rate.mean > 50.0
+    assert loud.success_rate.mean < 10.0

@@ -184,6 +184,7 @@ def evaluate(
     env: EnvBase | None = None,
     max_steps: int = 100_000,
     progress: bool = False,
+    exploration_type: ExplorationType = ExplorationType.DETERMINISTIC,
 ) -> EvalResult:
     """Run ``policy`` without exploration noise for ``num_battles`` battles; Table 4 metrics.
 
@@ -202,6 +203,8 @@ def evaluate(
         env: an existing batched env to use instead of building a ``SwarmEnv``.
         max_steps: safety bound on env steps per round; exceeding it raises.
         progress: show a tqdm bar over finished battles.
+        exploration_type: TorchRL exploration mode of the run; ``RANDOM`` measures an
+            exploring policy (noise modules act, e.g. ``benchmarks/noisy_baselines.py``).
 
     Returns:
         :class:`EvalResult` (``.as_dict()`` gives ``{metric: (mean, std)}``).
@@ -230,7 +233,7 @@ def evaluate(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=num_battles, desc="evaluate", unit="battle", leave=False)
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+    with torch.no_grad(), set_exploration_type(exploration_type):
         while done_battles < num_battles:
             finished = _run_round(env, module, max_steps)  # (num_envs,) episode tds
             take = min(num_envs, num_battles - done_battles)
