@@ -113,7 +113,7 @@ class TargetChoiceNoise(TensorDictModuleBase):
         ([-1.0, 1.0], [1])
     """
 
-    def __init__(self, group: str, prob: float, ou: GroupOUNoise, n_motion: int = 2) -> None:
+    def __init__(self, group: str, prob: float, ou: GroupOUNoise, n_motion: int = MOTION_DIM) -> None:
         super().__init__()
         self.group = group
         self.prob = float(prob)
@@ -160,7 +160,7 @@ def build_exploration_policy(
     steps = list(noises.values())
     if cfg.target_flip > 0:
         steps += [
-            TargetChoiceNoise(g, cfg.target_flip, noises[g], MOTION_DIM)
+            TargetChoiceNoise(g, cfg.target_flip, noises[g])
             for g in actors
             if action_specs[g].shape[-1] > MOTION_DIM
         ]

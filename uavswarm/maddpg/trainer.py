@@ -368,7 +368,6 @@ class MADDPGTrainer:
             self._eval_env = self._env_fn(min(n, 256), seed)
         return evaluate(self.policy, env=self._eval_env, num_battles=n, seed=seed)
 
-    # ------------------------------------------------------------------ checkpoints
     # ------------------------------------------------------------------ best policy
     def track_best(self, result: EvalResult) -> bool:
         """Keep a copy of the actors if ``result`` (an evaluation of the current policy) is the best so far.
@@ -409,6 +408,7 @@ class MADDPGTrainer:
                 module.load_state_dict(self.best["actors"][g])
         return policy
 
+    # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
         """Everything but the replay buffer, as plain data (``weights_only``-loadable)."""
         return {
