@@ -9,6 +9,12 @@ MW-MADDPG ≥ MAML-MADDPG ≫ MADDPG on the test scenarios (78.76 / 75.48 % vs 1
     python benchmarks/results_mw_maddpg.py                       # budget "medium", seeds 0 1 2
     python benchmarks/results_mw_maddpg.py --budget small --seeds 0 1 2 3 4
     python benchmarks/results_mw_maddpg.py --iterations 80 --adapt-frames 65536
+    python benchmarks/results_mw_maddpg.py --budget large --options ego --jobs 3   # the ~2 h run
+
+``--jobs N`` runs the seeds as N parallel processes of the main job (one torch thread each, each
+writing its finished (method, seed) results into the shared ``--output-dir``, logs in
+``<output-dir>/worker-seed<S>.log``), then aggregates them with ``--resume``; the header's CPU
+time then sums the workers'. A killed benchmark resumes where it stopped with ``--resume``.
 
 Expected run time (measured on the 2-core development machine, one torch thread): ``small``
 ≈ 2.5 min of CPU per seed, ``medium`` ≈ 7.5 min of CPU per seed; the wall time was 1.4–1.8×
@@ -21,6 +27,8 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import resource
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -35,6 +43,38 @@ def _example():
     return module
 
 
+def _run_workers(forwarded: list[str], seeds: list[int], jobs: int, out: Path) -> None:
+    """Runs one main-job process per seed, at most ``jobs`` at a time; any failure stops the benchmark."""
+    base = [a for a in forwarded]
+    i = base.index("--seeds")
+    j = i + 1
+    while j < len(base) and not base[j].startswith("--"):
+        j += 1
+    base = base[:i] + base[j:]
+    out.mkdir(parents=True, exist_ok=True)
+    pending, running = list(seeds), []
+    while pending or running:
+        while pending and len(running) < jobs:
+            seed = pending.pop(0)
+            log = open(out / f"worker-seed{seed}.log", "w")
+            cmd = [sys.executable, str(ROOT / "examples" / "mw_maddpg.py"), *base, "--seeds", str(seed),
+                   "--no-gif", "--no-references", "--no-progress"]
+            running.append((seed, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log))
+            print(f"worker seed {seed} started (log {log.name})", flush=True)
+        time.sleep(2.0)
+        for item in list(running):
+            seed, proc, log = item
+            if proc.poll() is None:
+                continue
+            running.remove(item)
+            log.close()
+            if proc.returncode != 0:
+                for _, other, _ in running:
+                    other.terminate()
+                raise SystemExit(f"error: worker seed {seed} failed (rc {proc.returncode}); see {log.name}")
+            print(f"worker seed {seed} done", flush=True)
+
+
 def main(argv: list[str] | None = None) -> Path:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--budget", default="medium", help="budget of the main job (test, small, medium, recipe)")
@@ -43,24 +83,36 @@ def main(argv: list[str] | None = None) -> Path:
     p.add_argument("--adapt-frames", type=int, default=None, help="adaptation frames per test scenario")
     p.add_argument("--output-dir", default=str(ROOT / "runs" / "bench_mw_maddpg"), help="run folder")
     p.add_argument("--report", default=None, help="Markdown report path (default <output-dir>/BENCHMARK.md)")
+    p.add_argument("--options", default=None, choices=["paper", "ego"],
+                   help="recipe set of the main job (unset: its default, paper)")
+    p.add_argument("--jobs", type=int, default=1, help="parallel worker processes, one seed each")
     p.add_argument("--resume", action="store_true", help="reuse finished runs of --output-dir")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="further options for examples/mw_maddpg.py, after --")
     args = p.parse_args(argv)
     if len(args.seeds) < 3:
         p.error(f"--seeds {args.seeds}: the benchmark needs at least three seeds")
+    if args.jobs < 1:
+        p.error(f"--jobs={args.jobs} must be >= 1")
     forwarded = ["--budget", args.budget, "--seeds", *map(str, args.seeds), "--output-dir", args.output_dir]
     if args.iterations is not None:
         forwarded += ["--iterations", str(args.iterations)]
     if args.adapt_frames is not None:
         forwarded += ["--adapt-frames", str(args.adapt_frames)]
+    if args.options is not None:
+        forwarded += ["--options", args.options]
     if args.resume:
         forwarded.append("--resume")
     rest = [a for a in args.rest if a != "--"]
     forwarded += rest
 
     t0 = time.perf_counter()
+    if args.jobs > 1:
+        _run_workers(forwarded, args.seeds, args.jobs, Path(args.output_dir))
+        forwarded = forwarded + (["--resume"] if "--resume" not in forwarded else [])
     result = _example().main(forwarded)
     wall = time.perf_counter() - t0
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    result["cpu_seconds"] += children.ru_utime + children.ru_stime
     command = "python benchmarks/results_mw_maddpg.py " + " ".join(sys.argv[1:] if argv is None else argv)
     report = Path(args.report) if args.report else Path(args.output_dir) / "BENCHMARK.md"
     agg = result["aggregate"]["after"]

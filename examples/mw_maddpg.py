@@ -91,7 +91,17 @@ BUDGETS: dict[str, dict[str, Any] | None] = {
     "medium": dict(iterations=16, meta_steps=8, task_envs=16, task_steps=150, batch_size=256,
                    adapt_frames=16384, test_envs=32, frames_per_batch=1024, warmup=1024, eval_every=4,
                    eval_battles=64, updates_per_batch=32, hidden=None, max_steps=None),
+    "large": dict(iterations=100, meta_steps=8, task_envs=16, task_steps=150, batch_size=256,
+                  adapt_frames=98304, test_envs=32, frames_per_batch=1024, warmup=1024, eval_every=16,
+                  eval_battles=64, updates_per_batch=32, hidden=None, max_steps=None),
     "recipe": None,
+}
+
+#: Recipe files (under ``recipes/``) of each method per ``--options`` set.
+OPTION_SETS: dict[str, dict[str, str]] = {
+    "paper": {"mw-maddpg": "mw_maddpg.toml", "maml-maddpg": "maml_maddpg.toml", "maddpg": "maddpg_rper_forget.toml"},
+    "ego": {"mw-maddpg": "mw_maddpg_ego.toml", "maml-maddpg": "maml_maddpg_ego.toml",
+            "maddpg": "maddpg_rper_forget_ego.toml"},
 }
 
 
@@ -112,18 +122,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "test-1/test-2 and compare them with the paper's Table 4.",
         formatter_class=_HelpFormatter,
     )
-    p.add_argument("--recipe-mw", default=str(ROOT / "recipes" / "mw_maddpg.toml"),
-                   help="MW-MADDPG recipe (a MetaRecipeConfig TOML); its [meta_test] table sets the "
-                   "shared adaptation protocol of every method")
-    p.add_argument("--recipe-maml", default=str(ROOT / "recipes" / "maml_maddpg.toml"),
-                   help="MAML-MADDPG recipe (a MetaRecipeConfig TOML with meta.weighting = 'uniform')")
-    p.add_argument("--recipe-maddpg", default=str(ROOT / "recipes" / "maddpg_rper_forget.toml"),
-                   help="MADDPG baseline recipe (a RecipeConfig TOML); trained on train-1 and train-2")
+    p.add_argument("--options", default="paper", choices=list(OPTION_SETS),
+                   help="recipe set of all three methods: paper (Table 3 as written) or ego (plus the four "
+                   "learning options of docs/maddpg.md, 'Options beyond the paper'); --recipe-* override it")
+    p.add_argument("--recipe-mw", default=None,
+                   help="MW-MADDPG recipe (a MetaRecipeConfig TOML; unset: recipes/mw_maddpg.toml, or "
+                   "mw_maddpg_ego.toml with --options ego); its [meta_test] table sets the shared adaptation "
+                   "protocol of every method")
+    p.add_argument("--recipe-maml", default=None,
+                   help="MAML-MADDPG recipe (a MetaRecipeConfig TOML with meta.weighting = 'uniform'; unset: "
+                   "recipes/maml_maddpg.toml, or maml_maddpg_ego.toml with --options ego)")
+    p.add_argument("--recipe-maddpg", default=None,
+                   help="MADDPG baseline recipe (a RecipeConfig TOML, trained on train-1 and train-2; unset: "
+                   "recipes/maddpg_rper_forget.toml, or maddpg_rper_forget_ego.toml with --options ego)")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, metavar="METHOD",
                    help=f"methods to run, any of {', '.join(METHODS)}")
     p.add_argument("--budget", default="small", choices=list(BUDGETS),
                    help="frame budget: test (seconds), small (~7 min on 2 CPU cores), medium "
-                   "(benchmark, ~7.5 CPU-min per seed), recipe (the recipe files as written)")
+                   "(benchmark, ~7.5 CPU-min per seed), large (the ~2 h benchmark, ~6x medium), recipe "
+                   "(the recipe files as written)")
     p.add_argument("--iterations", type=int, default=None,
                    help="meta-training iterations (overrides the budget)")
     p.add_argument("--adapt-frames", type=int, default=None,
@@ -151,6 +168,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="skip the reference rows (random actions, scripted red doctrine)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = p.parse_args(argv)
+    for method, key in (("mw-maddpg", "recipe_mw"), ("maml-maddpg", "recipe_maml"), ("maddpg", "recipe_maddpg")):
+        if getattr(args, key) is None:
+            setattr(args, key, str(ROOT / "recipes" / OPTION_SETS[args.options][method]))
     if args.iterations is not None and args.iterations < 0:
         p.error(f"--iterations={args.iterations} must be >= 0")
     if args.adapt_frames is not None and args.adapt_frames < 0:

@@ -62,7 +62,7 @@ def test_help_explains_every_option(example, capsys):
         example.parse_args(["--help"])
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
-    for option in ("--recipe-mw", "--recipe-maml", "--recipe-maddpg", "--methods", "--budget", "--iterations",
+    for option in ("--options", "--recipe-mw", "--recipe-maml", "--recipe-maddpg", "--methods", "--budget", "--iterations",
                    "--adapt-frames", "--pretrain-frames", "--max-steps", "--seeds", "--device", "--threads",
                    "--logger", "--wandb-online", "--output-dir", "--resume", "--no-gif", "--no-references", "--no-progress"):
         assert option in text
@@ -80,3 +80,39 @@ def test_bad_options_fail_with_one_line_errors(example, tmp_path, capsys):
     with pytest.raises(SystemExit, match="must set meta.weighting = 'uniform'"):
         example.main(["--recipe-maml", str(EXAMPLE.parents[1] / "recipes" / "mw_maddpg.toml"),
                       "--output-dir", str(tmp_path / "y"), "--budget", "test"])
+
+
+def test_options_select_the_recipe_set_and_recipe_flags_override_it(example):
+    """--options paper (default) / ego picks each method's recipe file; an explicit --recipe-* wins."""
+    paper = example.parse_args([])
+    assert [Path(paper.recipe_mw).name, Path(paper.recipe_maml).name, Path(paper.recipe_maddpg).name] == [
+        "mw_maddpg.toml", "maml_maddpg.toml", "maddpg_rper_forget.toml"]
+    ego = example.parse_args(["--options", "ego", "--recipe-maml", "mine.toml"])
+    assert [Path(ego.recipe_mw).name, ego.recipe_maml, Path(ego.recipe_maddpg).name] == [
+        "mw_maddpg_ego.toml", "mine.toml", "maddpg_rper_forget_ego.toml"]
+    for name in ego.recipe_mw, ego.recipe_maddpg:
+        assert Path(name).is_file()
+    assert "large" in example.BUDGETS and example.BUDGETS["large"]["adapt_frames"] > example.BUDGETS["medium"]["adapt_frames"]
+
+
+def _benchmark():
+    path = EXAMPLE.parents[1] / "benchmarks" / "results_mw_maddpg.py"
+    spec = importlib.util.spec_from_file_location("results_mw_maddpg_bench", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_benchmark_parallel_workers_write_every_seed_and_one_report(tmp_path):
+    """results_mw_maddpg.py --jobs 2: one worker process per seed, then one report over all three seeds."""
+    out = tmp_path / "bench"
+    report = _benchmark().main(["--budget", "test", "--options", "ego", "--jobs", "2", "--seeds", "0", "1", "2",
+                                "--output-dir", str(out), "--", "--methods", "mw-maddpg", "--no-progress",
+                                "--no-gif", "--no-references"])
+    for seed in (0, 1, 2):
+        assert (out / "results" / f"mw-maddpg-seed{seed}.json").is_file()
+        assert (out / f"worker-seed{seed}.log").is_file()
+    text = report.read_text()
+    assert "| mw-maddpg |" in text and "mw_maddpg_ego.toml" in text
+    units = json.loads((out / "results.json").read_text())["units"]
+    assert sorted(u["seed"] for u in units) == [0, 1, 2]

@@ -285,3 +285,15 @@ def test_meta_test_starts_from_xi_evaluates_the_cold_start_and_adapts(tmp_path):
     assert not same(leaves(adapted.actors), {k: v for k, v in leaves(trainer.learner.actors).items()})
     zero_shot = meta_test(xi, recipe, "test-2", frames=0)
     assert len(zero_shot.curve) == 1 and zero_shot.after is zero_shot.before
+
+
+@pytest.mark.parametrize("name", ["mw_maddpg", "maml_maddpg"])
+def test_ego_meta_recipes_are_the_paper_recipes_plus_the_four_options(name):
+    """*_ego.toml changes exactly the four learning options of maddpg_rper_forget_ego.toml, nothing else."""
+    ego = load_toml(ROOT / "recipes" / f"{name}_ego.toml", MetaRecipeConfig)
+    paper = load_toml(ROOT / "recipes" / f"{name}.toml", MetaRecipeConfig)
+    assert ego.network == paper.network.replace(target_head="straight_through", egocentric=True)
+    assert ego.exploration == paper.exploration.replace(target_flip=0.3)
+    assert ego.maddpg == paper.maddpg.replace(actor_preact_l2=0.01)
+    assert ego.replace(name=paper.name, description=paper.description, network=paper.network,
+                       exploration=paper.exploration, maddpg=paper.maddpg) == paper
