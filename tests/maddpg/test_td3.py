@@ -206,6 +206,35 @@ def test_exploration_policy_gets_flips_only_when_asked():
     assert [m.group for m in flips(learner)] == ["attack"]
 
 
+def test_greedy_envs_play_the_first_rows_noise_free_on_a_real_collection():
+    """exploration.greedy_envs = 0.25 of 8 battles: rows 0-1 get exactly the deterministic actions
+    (no OU noise, no target flip), the other rows are perturbed, and evaluation stays noise-free."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from uavswarm.envs import SwarmEnv
+    from uavswarm.maddpg.config import ExplorationConfig
+
+    env = SwarmEnv("train-1", num_envs=8, seed=0)
+    torch.manual_seed(0)
+    cfg = ExplorationConfig(greedy_envs=0.25, target_flip=1.0, sigma=0.5)
+    learner = MADDPGLearner.from_env(env, network=NetworkConfig(target_head="straight_through"), exploration=cfg)
+    td = env.reset()
+    for _ in range(5):  # a few steps, so the OU process is away from its reset value
+        clean = learner.policy(td.clone())
+        with set_exploration_type(ExplorationType.RANDOM):
+            noisy = learner.exploration_policy(td.clone())
+        for group in ("detect", "attack"):
+            a, b = clean[group, "action"], noisy[group, "action"]
+            torch.testing.assert_close(b[:2], a[:2])
+            assert (b[2:] - a[2:]).abs().amax(dim=(-1, -2)).min() > 0
+        td = env.step(noisy)["next"]
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        torch.testing.assert_close(learner.exploration_policy(td.clone())["detect", "action"],
+                                   learner.policy(td.clone())["detect", "action"])
+    with pytest.raises(ConfigError, match="greedy_envs=1.5 is out of range"):
+        ExplorationConfig(greedy_envs=1.5)
+
+
 def test_actor_preact_penalty_adds_lambda_mean_square_of_pre_tanh_motion():
     """loss_actor(λ) − loss_actor(0) = λ·mean(atanh(a_motion)²) per group."""
     base, reg = make_learner(), make_learner(actor_preact_l2=0.1)

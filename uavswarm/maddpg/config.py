@@ -181,6 +181,11 @@ class ExplorationConfig(Config):
             ``±1`` one-hot columns (``target_head = "straight_through"``) would almost never
             flip. Meant for that head: the stored target columns become ``±1`` one-hots, which
             the ``"tanh"`` head never emits. ``0``: off.
+        greedy_envs: fraction of the collector's parallel battles (the first
+            ``round(greedy_envs·num_envs)`` rows of the batch) played without any exploration
+            noise, like the noise-free actors of Ape-X (Horgan et al., 2018): when the greedy
+            policy finds winning play, those battles put it into the replay, which the
+            exploring battles alone rarely do. Not in the paper. ``0``: off.
     """
 
     theta: float = 0.15
@@ -191,9 +196,11 @@ class ExplorationConfig(Config):
     eps_end: float = 0.1
     annealing_frames: int = 1_000_000
     target_flip: float = 0.0
+    greedy_envs: float = 0.0
 
     def check(self) -> None:
         check_range("target_flip", self.target_flip, 0.0, 1.0)
+        check_range("greedy_envs", self.greedy_envs, 0.0, 1.0)
         check_range("theta", self.theta, 0.0)
         check_range("sigma", self.sigma, 0.0)
         check_range("dt", self.dt, 0.0, low_open=True)

@@ -10,7 +10,9 @@ iteration per frame. The noise is reset where the env's ``"is_init"`` flag (Torc
 evaluation under ``set_exploration_type(DETERMINISTIC)`` is noise-free.
 :class:`TargetChoiceNoise` (``target_flip > 0``) adds discrete exploration of the attack UAVs'
 target number on top: with probability ``target_flip·eps`` a UAV's target columns become the
-``±1`` one-hot of a uniformly random target.
+``±1`` one-hot of a uniformly random target. ``greedy_envs > 0`` keeps the first rows of the
+collector's batch (a share of the parallel battles) free of both noises, as Ape-X's noise-free
+actors (:func:`greedy_rows`).
 """
 
 from __future__ import annotations
@@ -26,7 +28,34 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule
 from uavswarm.maddpg.config import ExplorationConfig
 from uavswarm.maddpg.models import MOTION_DIM
 
-__all__ = ["GroupOUNoise", "TargetChoiceNoise", "build_exploration_policy"]
+__all__ = ["GroupOUNoise", "TargetChoiceNoise", "build_exploration_policy", "greedy_rows"]
+
+
+def greedy_rows(tensordict: TensorDictBase, fraction: float) -> torch.Tensor | None:
+    """Which rows of a batched tensordict play noise-free under ``greedy_envs = fraction``.
+
+    The first ``round(fraction · B)`` of the ``B`` rows of the leading batch dimension (the
+    collector's parallel battles), as a bool tensor of shape ``[B]``; ``None`` when no row is
+    greedy, when the tensordict has no batch dimension, or outside exploration mode RANDOM.
+
+    Args:
+        tensordict: the collector's step tensordict.
+        fraction: share of noise-free battles, in ``[0, 1]``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> greedy_rows(TensorDict({}, [8]), 0.25).tolist()
+        [True, True, False, False, False, False, False, False]
+    """
+    if fraction <= 0 or tensordict.batch_dims == 0:
+        return None
+    if not (exploration_type() == ExplorationType.RANDOM or exploration_type() is None):
+        return None
+    n = tensordict.batch_size[0]
+    k = int(round(fraction * n))
+    if k == 0:
+        return None
+    return torch.arange(n, device=tensordict.device) < k
 
 
 class GroupOUNoise(OrnsteinUhlenbeckProcessModule):
@@ -77,6 +106,17 @@ class GroupOUNoise(OrnsteinUhlenbeckProcessModule):
         self.ou._steps_key = f"_ou_steps_{group}"
         self.ou.out_keys = [self.ou.noise_key, self.ou.steps_key]
         self.out_keys = [self.ou.key] + self.ou.out_keys
+        self.greedy_envs = float(cfg.greedy_envs)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        rows = greedy_rows(tensordict, self.greedy_envs)
+        if rows is None:
+            return super().forward(tensordict)
+        clean = tensordict.get(self.ou.key).clone()
+        tensordict = super().forward(tensordict)
+        noisy = tensordict.get(self.ou.key)
+        rows = rows.view(-1, *([1] * (noisy.dim() - 1)))
+        return tensordict.set(self.ou.key, torch.where(rows, clean, noisy))
 
     def step(self, frames: int = 1) -> None:
         """Anneal ``eps`` by ``frames`` collected frames (closed form, same result as TorchRL's loop)."""
@@ -130,6 +170,9 @@ class TargetChoiceNoise(TensorDictModuleBase):
         motion, logits = action[..., : self.n_motion], action[..., self.n_motion :]
         k = logits.shape[-1]
         flip = torch.rand(logits.shape[:-1], device=action.device) < self.prob * float(self._ou.eps)
+        rows = greedy_rows(tensordict, self._ou.greedy_envs)
+        if rows is not None:
+            flip &= ~rows.view(-1, *([1] * (flip.dim() - 1)))
         choice = torch.where(flip, torch.randint_like(flip, k, dtype=torch.long), logits.argmax(-1))
         one_hot = nn.functional.one_hot(choice, k).to(action.dtype) * 2 - 1
         return tensordict.set(key, torch.cat((motion, one_hot), dim=-1))
