@@ -98,6 +98,10 @@ def test_policy_delay_steps_actors_and_targets_every_kth_update():
     torch.testing.assert_close(actor1, actor0)
     assert not torch.allclose(critic1, critic0)
     assert (target1 == target0).all()
+    assert all(p.grad is None for p in learner.actors.parameters())  # no actor backward on critic-only steps
+    plain = make_learner(policy_delay=1)  # same init, same batch: the critic step is the same
+    plain.update(make_batch(32))
+    torch.testing.assert_close(torch.cat([p.detach().flatten() for p in plain.critics.parameters()]), critic1)
     learner.update(make_batch(32))
     actor2, critic2, target2 = snap()
     assert not torch.allclose(actor2, actor1)

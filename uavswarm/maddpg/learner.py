@@ -148,15 +148,18 @@ class MADDPGLearner(nn.Module):
             The detached loss scalars.
         """
         out = self.loss_module(batch)
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        out["loss"].backward()
+        actor_step = (self.num_updates + 1) % self.cfg.policy_delay == 0
+        optimizers = (self.actor_optimizer, self.critic_optimizer) if actor_step else (self.critic_optimizer,)
+        for opt in optimizers:
+            opt.zero_grad(set_to_none=True)
+        # critic-only steps (policy_delay > 1) back-propagate the critic losses alone
+        (out["loss"] if actor_step else out["loss_value"]).backward()
         if self.cfg.max_grad_norm > 0:
-            for opt in (self.actor_optimizer, self.critic_optimizer):
+            for opt in optimizers:
                 torch.nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], self.cfg.max_grad_norm)
         self.critic_optimizer.step()
         self.num_updates += 1
-        if self.num_updates % self.cfg.policy_delay == 0:
+        if actor_step:
             self.actor_optimizer.step()
             self.loss_module.update_targets()
         return out.detach()
