@@ -59,6 +59,13 @@ def test_ego_recipe_is_the_default_plus_its_four_options():
         assert getattr(ego, table) == getattr(default, table), table
 
 
+def test_ego_greedy_recipe_is_the_ego_recipe_plus_greedy_envs():
+    ego = load_recipe(RECIPES / "maddpg_rper_forget_ego.toml")
+    greedy = load_recipe(RECIPES / "maddpg_rper_forget_ego_greedy.toml")
+    assert greedy.exploration == ego.exploration.replace(greedy_envs=0.25)
+    assert greedy.replace(name=ego.name, description=ego.description, exploration=ego.exploration) == ego
+
+
 def test_every_maddpg_recipe_file_loads():
     files = sorted(RECIPES.glob("maddpg*.toml"))
     assert len(files) >= 5
