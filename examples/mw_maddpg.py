@@ -165,7 +165,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "meta-training from its latest checkpoint")
     p.add_argument("--no-gif", action="store_true", help="skip the GIF of a test battle")
     p.add_argument("--no-references", action="store_true",
-                   help="skip the reference rows (random actions, scripted red doctrine)")
+                   help="skip the reference rows (random actions, charge, scripted red doctrine)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = p.parse_args(argv)
     for method, key in (("mw-maddpg", "recipe_mw"), ("maml-maddpg", "recipe_maml"), ("maddpg", "recipe_maddpg")):
@@ -306,13 +306,13 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
 
 
 def reference_results(meta: MetaRecipeConfig, device: str) -> dict:
-    """Random actions and the scripted red doctrine on all four scenarios (the scale of the metrics)."""
-    from uavswarm.maddpg.evaluation import evaluate, random_policy, scripted_policy_module
+    """Random actions, the charge and the scripted red doctrine on all four scenarios (the scale of the metrics)."""
+    from uavswarm.maddpg.evaluation import charge_policy_module, evaluate, random_policy, scripted_policy_module
     from uavswarm.scenario import scenario_config
 
     test = meta.meta_test
     out: dict = {}
-    for name, policy in (("random", random_policy), ("scripted", scripted_policy_module)):
+    for name, policy in (("random", random_policy), ("charge", charge_policy_module), ("scripted", scripted_policy_module)):
         for scenario in TRAIN_SCENARIOS + TEST_SCENARIOS:
             cfg = scenario_config(scenario, **meta.scenario_overrides)
             res = evaluate(policy, cfg, num_battles=test.eval_battles, seed=test.eval_seed, device=device)
@@ -407,7 +407,7 @@ def markdown_report(agg: dict, units: list[dict], args: argparse.Namespace, seco
     lines += with_paper("## Training scenarios (the initialization, no adaptation; paper: the trained policy)",
                         "train", TRAIN_SCENARIOS)
     if references:
-        lines += ["", "## References: random actions and the scripted red doctrine (no learning)", "",
+        lines += ["", "## References: random actions, charge (straight on at full speed, command post targeted) and the scripted red doctrine (no learning)", "",
                   "| scenario | policy | " + " | ".join(names[k] for k in METRICS) + " |",
                   "|---|---|" + "---|" * len(METRICS)]
         for scenario in TRAIN_SCENARIOS + TEST_SCENARIOS:

@@ -41,6 +41,7 @@ def test_main_job_end_to_end_then_resume(example, tmp_path):
             assert f"| {scenario} | {method} |" in table
     assert "78.76 ± 7.94" in table and "13.88 ± 7.76" in table  # the paper's figures beside ours
     assert "| test-1 | scripted |" in table and "| train-2 | random |" in table
+    assert "| test-2 | charge |" in table
     agg = json.loads((out / "results.json").read_text())["aggregate"]
     assert set(agg["after"]["test-1"]) == {"mw-maddpg", "maml-maddpg", "maddpg"}
     for method, row in agg["after"]["test-2"].items():
