@@ -374,7 +374,9 @@ def markdown_report(agg: dict, units: list[dict], args: argparse.Namespace, seco
         f"Budget `{args.budget}`, seeds {seeds} (mean ± std over the seeds' means). Pre-training frames: "
         + ", ".join(f"{m} {'/'.join(map(str, frames[m]))}" for m in methods)
         + f". Adaptation on each test scenario: {'/'.join(map(str, adapt))} frames, the same for every method. "
-        f"Wall time {seconds:.0f} s (process CPU time {cpu_seconds:.0f} s).",
+        f"Wall time of this call {seconds:.0f} s (process CPU time {cpu_seconds:.0f} s); the (method, seed) runs "
+        f"took {sum(u['pretrain_seconds'] + u['meta_test_seconds'] for u in units) / 60:.1f} min of wall time in "
+        "all, counting runs reused by --resume or run by parallel workers.",
         "",
         "Recipes: " + ", ".join(f"{m}: `{p}`" for m, p in recipes_used.items() if m in methods) + ".",
     ]
@@ -425,15 +427,15 @@ def write_plots(units: list[dict], out: Path) -> list[Path]:
     from uavswarm.meta.plots import plot_curves, plot_weights
 
     written = []
-    for metric, label, name in (("reward", "team episode reward", "reward_curves.png"),
-                                ("success_rate", "success rate (%)", "success_curves.png")):
+    for metric, label, name, bounds in (("reward", "team episode reward", "reward_curves.png", None),
+                                        ("success_rate", "success rate (%)", "success_curves.png", (0.0, 100.0))):
         curves: dict = {}
         for u in units:
             for scenario, res in u["test"].items():
                 points = [(f, r[metric][0]) for f, r in res["curve"]]
                 curves.setdefault(scenario, {}).setdefault(u["method"], []).append(points)
         if curves:
-            written.append(plot_curves(curves, out / name, ylabel=label,
+            written.append(plot_curves(curves, out / name, ylabel=label, bounds=bounds,
                                        title=f"meta-test: {label} against adaptation frames (mean ± std over seeds)"))
     mw = [u for u in units if u["method"] == "mw-maddpg" and u.get("weights_history")]
     if mw:

@@ -13,7 +13,7 @@ from typing import Mapping, Sequence
 
 import torch
 
-__all__ = ["plot_weights", "plot_curves"]
+__all__ = ["plot_weights", "plot_curves", "std_band"]
 
 
 def _pyplot():
@@ -42,6 +42,8 @@ def plot_weights(weights: torch.Tensor | Sequence[Sequence[float]], path: str | 
         weights: ``(meta_steps, K)`` (``MetaTrainer.weights_history``).
         path: the PNG to write.
         title: figure title.
+        bounds: ``(low, high)`` the metric cannot leave (e.g. ``(0, 100)`` for a success
+            rate); the std band is clipped to it.
 
     Returns:
         the path written.
@@ -68,12 +70,31 @@ def plot_weights(weights: torch.Tensor | Sequence[Sequence[float]], path: str | 
     return _save(plt, fig, path)
 
 
+def std_band(mean: torch.Tensor, std: torch.Tensor, bounds: tuple[float, float] | None = None):
+    """``(mean − std, mean + std)``, clipped to ``bounds`` when given.
+
+    Args:
+        mean, std: per-point mean and std over seeds.
+        bounds: ``(low, high)`` range of the metric, or ``None``.
+
+    Examples:
+        >>> import torch
+        >>> [b.tolist() for b in std_band(torch.tensor([10.0, 90.0]), torch.tensor([20.0, 20.0]), (0, 100))]
+        [[0.0, 70.0], [30.0, 100.0]]
+    """
+    low, high = mean - std, mean + std
+    if bounds is not None:
+        low, high = low.clamp(min=bounds[0]), high.clamp(max=bounds[1])
+    return low, high
+
+
 def plot_curves(
     curves: Mapping[str, Mapping[str, Sequence[tuple[float, float]]]],
     path: str | Path,
     *,
     ylabel: str,
     title: str = "",
+    bounds: tuple[float, float] | None = None,
 ) -> Path:
     """One panel per scenario, one line per method: mean ± std band over seeds against frames.
 
@@ -84,6 +105,8 @@ def plot_curves(
         path: the PNG to write.
         ylabel: the metric's label.
         title: figure title.
+        bounds: ``(low, high)`` the metric cannot leave (e.g. ``(0, 100)`` for a success
+            rate); the std band is clipped to it.
 
     Returns:
         the path written.
@@ -111,7 +134,8 @@ def plot_curves(
             std = y.std(0, unbiased=False)
             line = ax.plot(x.numpy(), mean.numpy(), marker="o", ms=3, label=method)[0]
             if y.shape[0] > 1:
-                ax.fill_between(x.numpy(), (mean - std).numpy(), (mean + std).numpy(), color=line.get_color(), alpha=0.2)
+                low, high = std_band(mean, std, bounds)
+                ax.fill_between(x.numpy(), low.numpy(), high.numpy(), color=line.get_color(), alpha=0.2)
         ax.set_title(scenario)
         ax.set_xlabel("adaptation frames on the test scenario")
         ax.set_ylabel(ylabel)
