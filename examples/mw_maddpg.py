@@ -27,7 +27,9 @@ checkpoint.
 Budgets (``--budget``) scale the recipes' frame counts, never their algorithmic settings:
 ``test`` runs in seconds (the test suite), ``small`` (default; 2 seeds) in 7 min wall / 4.9 min
 CPU on the 2-core development machine, ``medium`` is the benchmark's (≈ 7.5 min CPU per seed),
-``recipe`` uses the recipe files as written (meant for a GPU machine).
+``large`` the ~2-hour benchmark's (≈ 43 min CPU per seed), ``recipe`` uses the recipe files as
+written (meant for a GPU machine). ``--options ego`` swaps all three recipes for their ``*_ego``
+versions (the paper's settings plus the four learning options of ``docs/maddpg.md``).
 """
 
 from __future__ import annotations
