@@ -45,7 +45,7 @@ def _example():
 
 def _run_workers(forwarded: list[str], seeds: list[int], jobs: int, out: Path) -> None:
     """Runs one main-job process per seed, at most ``jobs`` at a time; any failure stops the benchmark."""
-    base = [a for a in forwarded]
+    base = list(forwarded)
     i = base.index("--seeds")
     j = i + 1
     while j < len(base) and not base[j].startswith("--"):
@@ -77,7 +77,7 @@ def _run_workers(forwarded: list[str], seeds: list[int], jobs: int, out: Path) -
 
 def main(argv: list[str] | None = None) -> Path:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--budget", default="medium", help="budget of the main job (test, small, medium, recipe)")
+    p.add_argument("--budget", default="medium", help="budget of the main job (test, small, medium, large, recipe)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds (at least three)")
     p.add_argument("--iterations", type=int, default=None, help="meta-training iterations (overrides the budget)")
     p.add_argument("--adapt-frames", type=int, default=None, help="adaptation frames per test scenario")
