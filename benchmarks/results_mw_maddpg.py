@@ -17,7 +17,8 @@ writing its finished (method, seed) results into the shared ``--output-dir``, lo
 time then sums the workers'. A killed benchmark resumes where it stopped with ``--resume``.
 
 Expected run time (measured on the 2-core development machine, one torch thread): ``small``
-≈ 2.5 min of CPU per seed, ``medium`` ≈ 7.5 min of CPU per seed; the wall time was 1.4–1.8×
+≈ 2.5 min of CPU per seed, ``medium`` ≈ 7.5 min of CPU per seed, ``large`` ≈ 43 min of CPU per seed
+(``--options ego``, ``--jobs 3``: 66 min wall, 128 min CPU for 3 seeds); the wall time was 1.4–1.8×
 that while the machine was shared (``medium``, 3 seeds: 39 min wall, 22 min CPU). Both figures
 go into the report's header line. Any option of the main job
 (``--help`` there) can be given after ``--``, e.g. ``-- --device cuda``.
