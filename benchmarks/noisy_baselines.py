@@ -2,8 +2,9 @@
 
 A learner only sees the wins its *exploring* policy produces. This runs the open-loop "charge"
 (a constant action) and the closed-loop scripted doctrine through the same exploration modules
-the MADDPG collector uses — per-group Ornstein–Uhlenbeck noise (``GroupOUNoise``, at a fixed
-``eps``) and optionally random target flips (``TargetChoiceNoise``) — and prints their win rates.
+the MADDPG collector uses (``build_noise_modules``) — per-group Ornstein–Uhlenbeck noise
+(``GroupOUNoise``, at a fixed ``eps``) and optionally random target flips
+(``TargetChoiceNoise``) — and prints their win rates.
 The finding of ``docs/maddpg.md`` ("What made it find winning play"): OU noise integrates into
 the heading and ruins open-loop play (charge: 76 % → 0 % at σ = 0.2 on train-1), while a
 policy that steers keeps winning.
@@ -26,7 +27,7 @@ from torchrl.envs.utils import ExplorationType
 from uavswarm.envs import SwarmEnv
 from uavswarm.maddpg.config import ExplorationConfig
 from uavswarm.maddpg.evaluation import charge_policy_module, evaluate, scripted_policy_module
-from uavswarm.maddpg.exploration import GroupOUNoise, TargetChoiceNoise
+from uavswarm.maddpg.exploration import build_noise_modules
 
 POLICIES = {"charge": charge_policy_module, "scripted": scripted_policy_module}
 
@@ -47,13 +48,9 @@ def noisy_win_rate(policy_name: str, scenario: str, sigma: float, flip: float, b
     """
     torch.manual_seed(seed)
     env = TransformedEnv(SwarmEnv(scenario, num_envs=battles, seed=seed), InitTracker())
-    cfg = ExplorationConfig(sigma=sigma, eps_init=1.0, eps_end=1.0)
-    specs = {g: env.full_action_spec[g, "action"] for g in ("detect", "attack")}
-    noises = {g: GroupOUNoise(specs[g], g, cfg) for g in specs}
-    modules = [POLICIES[policy_name](env), *noises.values()]
-    if flip > 0:
-        modules.append(TargetChoiceNoise("attack", flip, noises["attack"]))
-    result = evaluate(TensorDictSequential(*modules), env=env, num_battles=battles, seed=seed,
+    cfg = ExplorationConfig(sigma=sigma, eps_init=1.0, eps_end=1.0, target_flip=flip)
+    _, noise = build_noise_modules({g: env.full_action_spec[g, "action"] for g in ("detect", "attack")}, cfg)
+    result = evaluate(TensorDictSequential(POLICIES[policy_name](env), *noise), env=env, num_battles=battles, seed=seed,
                       exploration_type=ExplorationType.RANDOM)
     return result.success_rate.mean
 

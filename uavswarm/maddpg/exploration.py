@@ -28,7 +28,7 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule
 from uavswarm.maddpg.config import ExplorationConfig
 from uavswarm.maddpg.models import MOTION_DIM
 
-__all__ = ["GroupOUNoise", "TargetChoiceNoise", "build_exploration_policy", "greedy_rows"]
+__all__ = ["GroupOUNoise", "TargetChoiceNoise", "build_exploration_policy", "build_noise_modules", "greedy_rows"]
 
 
 def greedy_rows(tensordict: TensorDictBase, fraction: float) -> torch.Tensor | None:
@@ -197,15 +197,43 @@ def build_exploration_policy(
         actors' parameters. With ``cfg.target_flip > 0`` the exploration policy ends with a
         :class:`TargetChoiceNoise` for each group that has target columns.
     """
-    cfg = cfg or ExplorationConfig()
     policy = TensorDictSequential(*actors.values())
-    noises = {g: GroupOUNoise(action_specs[g], g, cfg, device=device) for g in actors}
-    steps = list(noises.values())
+    noises, steps = build_noise_modules({g: action_specs[g] for g in actors}, cfg, device=device)
+    exploration_policy = TensorDictSequential(policy, *steps)
+    return policy, exploration_policy, noises
+
+
+def build_noise_modules(
+    action_specs: dict[str, TensorSpec],
+    cfg: ExplorationConfig | None = None,
+    device: torch.device | str | None = None,
+) -> tuple[dict[str, GroupOUNoise], list[TensorDictModuleBase]]:
+    """The exploration modules to append to any joint policy: OU noise per group, then flips.
+
+    Args:
+        action_specs: ``{group: action spec}``, in the order the noises are applied.
+        cfg: OU parameters, ``target_flip`` and ``greedy_envs``.
+        device: device of the noise buffers.
+
+    Returns:
+        ``({group: GroupOUNoise}, modules)``: ``modules`` are the noises followed, when
+        ``cfg.target_flip > 0``, by a :class:`TargetChoiceNoise` for each group with target
+        columns.
+
+    Examples:
+        >>> from torchrl.data import Bounded
+        >>> noises, steps = build_noise_modules({"detect": Bounded(-1, 1, (4, 2)), "attack": Bounded(-1, 1, (3, 8))},
+        ...                                     ExplorationConfig(target_flip=0.3))
+        >>> [type(m).__name__ for m in steps]
+        ['GroupOUNoise', 'GroupOUNoise', 'TargetChoiceNoise']
+    """
+    cfg = cfg or ExplorationConfig()
+    noises = {g: GroupOUNoise(spec, g, cfg, device=device) for g, spec in action_specs.items()}
+    steps: list[TensorDictModuleBase] = list(noises.values())
     if cfg.target_flip > 0:
         steps += [
             TargetChoiceNoise(g, cfg.target_flip, noises[g])
-            for g in actors
-            if action_specs[g].shape[-1] > MOTION_DIM
+            for g, spec in action_specs.items()
+            if spec.shape[-1] > MOTION_DIM
         ]
-    exploration_policy = TensorDictSequential(policy, *steps)
-    return policy, exploration_policy, noises
+    return noises, steps
