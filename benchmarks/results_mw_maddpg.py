@@ -44,14 +44,9 @@ def _example():
     return module
 
 
-def _run_workers(forwarded: list[str], seeds: list[int], jobs: int, out: Path) -> None:
-    """Runs one main-job process per seed, at most ``jobs`` at a time; any failure stops the benchmark."""
-    base = list(forwarded)
-    i = base.index("--seeds")
-    j = i + 1
-    while j < len(base) and not base[j].startswith("--"):
-        j += 1
-    base = base[:i] + base[j:]
+def _run_workers(base: list[str], seeds: list[int], jobs: int, out: Path) -> None:
+    """Runs one main-job process per seed (``base`` options + ``--seeds S``), at most ``jobs`` at a
+    time; any failure stops the benchmark."""
     out.mkdir(parents=True, exist_ok=True)
     pending, running = list(seeds), []
     while pending or running:
@@ -94,7 +89,7 @@ def main(argv: list[str] | None = None) -> Path:
         p.error(f"--seeds {args.seeds}: the benchmark needs at least three seeds")
     if args.jobs < 1:
         p.error(f"--jobs={args.jobs} must be >= 1")
-    forwarded = ["--budget", args.budget, "--seeds", *map(str, args.seeds), "--output-dir", args.output_dir]
+    forwarded = ["--budget", args.budget, "--output-dir", args.output_dir]
     if args.iterations is not None:
         forwarded += ["--iterations", str(args.iterations)]
     if args.adapt_frames is not None:
@@ -110,7 +105,7 @@ def main(argv: list[str] | None = None) -> Path:
     if args.jobs > 1:
         _run_workers(forwarded, args.seeds, args.jobs, Path(args.output_dir))
         forwarded = forwarded + (["--resume"] if "--resume" not in forwarded else [])
-    result = _example().main(forwarded)
+    result = _example().main(forwarded + ["--seeds", *map(str, args.seeds)])
     wall = time.perf_counter() - t0
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     result["cpu_seconds"] += children.ru_utime + children.ru_stime
