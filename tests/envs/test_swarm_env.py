@@ -108,6 +108,52 @@ def test_partial_reset_leaves_other_battles_untouched():
     assert not torch.equal(before.fire_unit_pos[mask], after.fire_unit_pos[mask])
 
 
+@pytest.mark.parametrize("tamper", [None, "observation", "state"])
+def test_partial_reset_observations_equal_a_full_observation(tamper):
+    """A partial reset observes only the reset battles and copies the other rows from the last
+    step; the result must equal observing the whole new state, also when the last output or a
+    state field was changed in place in between (then the copy is not used). Checked on
+    ``_reset``, the env's own output: TorchRL's ``reset(td)`` then takes the rows of the battles
+    not reset from ``td``."""
+    from uavswarm.scenario import observe_and_state
+
+    env = SwarmEnv("random", num_envs=5, seed=4)
+    td = env.reset()
+    policy = random_policy(5)
+    for _ in range(12):
+        td = env.step(policy(td))["next"]
+    if tamper == "observation":
+        td["attack", "observation"].mul_(0.5)  # the env's own tensor, changed in place
+    elif tamper == "state":
+        env.battle_state.uav_pos.add_(3.0)  # every battle moves: all observations change
+    mask = torch.tensor([False, True, False, False, True])
+    td.set("_reset", mask.unsqueeze(-1))
+    out = env._reset(td)
+    obs, gstate = observe_and_state(env.battle_state, env.const)
+    assert torch.equal(out["state"], gstate)
+    assert torch.equal(torch.cat((out["detect", "observation"], out["attack", "observation"]), 1), obs)
+
+
+def test_rand_action_is_uniform_over_the_action_spec():
+    """rand_action draws uniform actions in [-1, 1) of the spec's shapes from torch's global
+    generator: in the spec, mean ≈ 0 and variance ≈ 1/3, reproducible under manual_seed, and
+    written into a given tensordict."""
+    env = SwarmEnv(num_envs=512, seed=0)
+    torch.manual_seed(7)
+    a = env.rand_action()
+    torch.manual_seed(7)
+    b = env.rand_action()
+    assert env.full_action_spec.is_in(a)
+    for group, dim in (("detect", 2), ("attack", 8)):
+        x = a[group, "action"]
+        assert x.shape == (512, 4 if group == "detect" else 3, dim)
+        assert torch.equal(x, b[group, "action"])
+        assert -1.0 <= x.min() and x.max() < 1.0
+        assert abs(x.mean().item()) < 0.02 and abs(x.var().item() - 1 / 3) < 0.02
+    td = env.reset()
+    assert env.rand_action(td) is td and ("attack", "action") in td.keys(True)
+
+
 def test_group_reset_keys_are_honoured():
     """A collector-style reset carrying only (group, "_reset") entries resets the same battles."""
     env = SwarmEnv("train-1", num_envs=3, seed=0)

@@ -64,6 +64,19 @@ def _episode_stats(state: BattleState) -> torch.Tensor:
     )
 
 
+def _snapshot(state: BattleState, *tensors: torch.Tensor) -> list[tuple[torch.Tensor, int]]:
+    """Every tensor of ``state`` and ``tensors`` with its version counter (see :func:`_unchanged`)."""
+    fields = state._tensordict._tensordict.values()  # the tensorclass's raw field dict
+    return [(t, t._version) for t in (*fields, *tensors)]
+
+
+def _unchanged(snapshot: list[tuple[torch.Tensor, int]], state: BattleState, *tensors: torch.Tensor) -> bool:
+    """Whether no field of ``state`` and none of ``tensors`` was replaced or written in place
+    since ``snapshot`` was taken (the snapshot holds the tensors, so identity is exact)."""
+    now = (*state._tensordict._tensordict.values(), *tensors)
+    return len(now) == len(snapshot) and all(t is t0 and t._version == v for t, (t0, v) in zip(now, snapshot))
+
+
 def fused_step(
     const: BattleConstants,
     state: BattleState,
@@ -166,6 +179,7 @@ class SwarmEnv(EnvBase):
         self._make_specs()
         self._set_seed(seed)
         self._episode_return = torch.zeros(num_envs, device=self.device)
+        self._observed_memo = None  # (state, obs, gstate, their versions) of the last output
         self.battle_state = initial_state(self.const, num_envs, self._generator)
 
     # ------------------------------------------------------------------ scenario
@@ -308,20 +322,40 @@ class SwarmEnv(EnvBase):
     # ------------------------------------------------------------------ reset / step
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = self._reset_mask(tensordict)
+        false = torch.zeros((self.num_envs,), dtype=torch.bool, device=self.device)
         # Never in place: earlier outputs (e.g. ``alive``, ``("episode", "return")``) may be
         # views of the current tensors and must keep their values.
         if mask is None:
             self.battle_state = initial_state(self.const, self.num_envs, self._generator)
             self._episode_return = torch.zeros(self.num_envs, device=self.device)
-        else:
-            n = int(mask.sum())
-            if n:
-                state = self.battle_state.clone()
-                state[mask] = initial_state(self.const, n, self._generator)
-                self.battle_state = state
-                self._episode_return = torch.where(mask, 0.0, self._episode_return)
-        false = torch.zeros((self.num_envs,), dtype=torch.bool, device=self.device)
-        return self._output(self.battle_state, false, false)
+            return self._output(self.battle_state, false, false)
+        n = int(mask.sum())
+        if not n:
+            return self._output(self.battle_state, false, false)
+        fresh = initial_state(self.const, n, self._generator)
+        state = self.battle_state.clone()
+        state[mask] = fresh
+        last = self._last_observed(self.battle_state)
+        self.battle_state = state
+        self._episode_return = torch.where(mask, 0.0, self._episode_return)
+        if last is None:
+            return self._output(state, false, false)
+        # Only the reset battles changed: observe those alone and copy the others' rows from
+        # the last step's observations (a copy: that step's output keeps its values).
+        obs, gstate = (t.clone() for t in last)
+        obs[mask], gstate[mask] = observe_and_state(fresh, self.const)
+        return self._output(state, false, false, obs, gstate)
+
+    def _last_observed(self, state: BattleState) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The observations and global state last output for ``state``, if still unmodified.
+
+        ``None`` when the last output was of another state or its tensors were changed in place
+        since (their version counters moved), so a stale copy can never be returned.
+        """
+        memo = self._observed_memo
+        if memo is None or memo[0] is not state or not _unchanged(memo[3], state, memo[1], memo[2]):
+            return None
+        return memo[1], memo[2]
 
     def _reset_mask(self, tensordict: TensorDictBase | None) -> torch.Tensor | None:
         """Battles to reset (``None``: all), from the root ``_reset`` or the groups' ones."""
@@ -347,14 +381,27 @@ class SwarmEnv(EnvBase):
             tensordict.get(("attack", "action")).detach(), uniforms
         )
         self.battle_state = state
+        self._remember_observed(state, obs, gstate)
         self._episode_return = self._episode_return + return_step
         return self._output_td(obs, gstate, state.uav_alive, terminated, truncated, stats, reward)
 
-    def _output(self, state: BattleState, terminated: torch.Tensor, truncated: torch.Tensor) -> TensorDictBase:
-        """The reset output: observations of ``state`` with the given flags, no reward."""
-        obs, gstate = observe_and_state(state, self.const)
+    def _output(
+        self,
+        state: BattleState,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor,
+        obs: torch.Tensor | None = None,
+        gstate: torch.Tensor | None = None,
+    ) -> TensorDictBase:
+        """The reset output: observations of ``state`` (unless given) with the given flags, no reward."""
+        if obs is None:
+            obs, gstate = observe_and_state(state, self.const)
+        self._remember_observed(state, obs, gstate)
         return self._output_td(obs, gstate, state.uav_alive, terminated, truncated,
                                _episode_stats(state), None)
+
+    def _remember_observed(self, state: BattleState, obs: torch.Tensor, gstate: torch.Tensor) -> None:
+        self._observed_memo = (state, obs, gstate, _snapshot(state, obs, gstate))
 
     def _output_td(
         self,
@@ -400,6 +447,44 @@ class SwarmEnv(EnvBase):
         return new(out, batch_size=self.batch_size, device=dev)
 
     # ------------------------------------------------------------------ actions
+    def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
+        """Uniform random actions in ``[-1, 1)`` for every UAV (the random-policy baseline).
+
+        The same distribution as TorchRL's :meth:`EnvBase.rand_action` (uniform over the
+        action spec's box, from torch's global generator, so ``torch.manual_seed`` makes it
+        reproducible), drawn directly: the generic spec sampler also compares every sample
+        against batch-sized bound tensors, which costs as much as a fifth of a 4096-battle step.
+
+        Args:
+            tensordict: where to write ``("detect", "action")`` and ``("attack", "action")``
+                (default: a new tensordict of batch ``[num_envs]``).
+
+        Returns:
+            the tensordict with both groups' actions.
+
+        Examples:
+            >>> env = SwarmEnv(num_envs=4, seed=0)
+            >>> td = env.rand_action()
+            >>> td["attack", "action"].shape, bool(td["detect", "action"].abs().max() <= 1)
+            (torch.Size([4, 3, 8]), True)
+        """
+        b, dev = self.batch_size, self.device
+        new = TensorDict._new_unsafe
+        dims = {"detect": DETECT_ACTION_DIM, "attack": ATTACK_ACTION_DIM}
+        actions = new(
+            {
+                group: new(
+                    {"action": torch.rand((*b, n, dims[group]), device=dev).mul_(2.0).sub_(1.0)},
+                    batch_size=torch.Size([*b, n]), device=dev,
+                )
+                for group, n in GROUPS.items()
+            },
+            batch_size=b, device=dev,
+        )
+        if tensordict is None:
+            return actions
+        return tensordict.update(actions)
+
     def encode_actions(
         self,
         turn: torch.Tensor,
