@@ -1,0 +1,56 @@
+"""benchmarks/maddpg_diagnostics.py: the learning probe runs end to end and its records are sound."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("maddpg_diagnostics", ROOT / "benchmarks" / "maddpg_diagnostics.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_records_every_interval_and_saves_actors(tmp_path):
+    diag = _module()
+    out = tmp_path / "d" / "smoke"
+    records = diag.main(["--recipe", str(ROOT / "recipes" / "maddpg_smoke.toml"), "--frames", "256",
+                         "--every", "128", "--battles", "4", "--out", str(out), "--save-actors"])
+    assert [r["frames"] for r in records] == [0, 128, 256]
+    lines = [json.loads(x) for x in (out.parent / "smoke.jsonl").read_text().splitlines()]
+    assert lines == records
+    for r in records:
+        assert sum(r["target"].values()) == pytest.approx(1.0, abs=1e-5)
+        assert 0.0 <= r["win"] <= 100.0 and 0.0 <= r["win_forced_cp"] <= 100.0
+        assert all(isinstance(r[k], float) for k in ("q", "G", "q0", "G0"))
+    actors = torch.load(out.parent / "smoke.actors.256.pt", weights_only=True)
+    assert set(actors) == {"detect", "attack"}
+
+
+def test_forced_target_keeps_motion_and_sets_target():
+    diag = _module()
+    from uavswarm.envs import SwarmEnv
+
+    env = SwarmEnv(num_envs=3, seed=0)
+    td = env.reset()
+    torch.manual_seed(0)
+    free = env.rand_action(td.clone())
+    torch.manual_seed(0)
+    forced = diag.ForcedTarget(lambda t: env.rand_action(t), diag.COMMAND_POST)(td.clone())
+    assert torch.equal(forced["attack", "action"][..., :2], free["attack", "action"][..., :2])
+    assert torch.equal(forced["detect", "action"], free["detect", "action"])
+    assert (forced["attack", "action"][..., 2:].argmax(-1) == diag.COMMAND_POST).all()
+
+
+def test_bad_arguments_are_one_line_errors():
+    diag = _module()
+    with pytest.raises(SystemExit, match="--every=0 must be positive"):
+        diag.main(["--every", "0"])
+    with pytest.raises(SystemExit, match="--save-actors needs --out"):
+        diag.main(["--save-actors"])
