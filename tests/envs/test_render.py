@@ -238,13 +238,9 @@ def test_env_render_and_record_episode(tmp_path):
 
 def test_random_battle_example_writes_a_gif(tmp_path, capsys):
     """examples/random_battle.py runs a short scripted battle, prints its outcome, writes the GIF."""
-    import importlib.util
-    from pathlib import Path
+    from tests.scripts import load_script
 
-    script = Path(__file__).resolve().parents[2] / "examples" / "random_battle.py"
-    spec = importlib.util.spec_from_file_location("random_battle_example", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_script("examples/random_battle.py")
     out = tmp_path / "battle.gif"
     outcome = module.main(["--policy", "scripted", "--max-steps", "3", "--size", "128", "--output", str(out)])
     assert out.exists() and iio.imread(out, index=None).shape[1:] == (128, 128, 3)

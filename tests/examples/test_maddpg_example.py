@@ -3,7 +3,6 @@ battle and resumes; a bad recipe is a one-line error before any work."""
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -11,15 +10,14 @@ from pathlib import Path
 
 import pytest
 
+from tests.scripts import load_script
+
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "examples" / "maddpg.py"
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("maddpg_example", EXAMPLE)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("examples/maddpg.py")
 
 
 def _run(*args, timeout=120):

@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
-EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "mw_maddpg.py"
+from tests.scripts import ROOT, load_script
+
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("mw_maddpg_example", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("examples/mw_maddpg.py")
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +76,7 @@ def test_bad_options_fail_with_one_line_errors(example, tmp_path, capsys):
     with pytest.raises(SystemExit, match="weighting='sometimes' is not one of"):
         example.main(["--recipe-mw", str(bad), "--output-dir", str(tmp_path / "x"), "--budget", "test"])
     with pytest.raises(SystemExit, match="must set meta.weighting = 'uniform'"):
-        example.main(["--recipe-maml", str(EXAMPLE.parents[1] / "recipes" / "mw_maddpg.toml"),
+        example.main(["--recipe-maml", str(ROOT / "recipes" / "mw_maddpg.toml"),
                       "--output-dir", str(tmp_path / "y"), "--budget", "test"])
 
 
@@ -97,11 +94,7 @@ def test_options_select_the_recipe_set_and_recipe_flags_override_it(example):
 
 
 def _benchmark():
-    path = EXAMPLE.parents[1] / "benchmarks" / "results_mw_maddpg.py"
-    spec = importlib.util.spec_from_file_location("results_mw_maddpg_bench", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/results_mw_maddpg.py")
 
 
 def test_benchmark_parallel_workers_write_every_seed_and_one_report(tmp_path):

@@ -3,24 +3,15 @@ CartPole whose TD errors reach our sampler; bad options are one-line errors."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 import torch
 
+from tests.scripts import load_script
 from uavswarm.replay import ForgettingWriter, RewardTDPrioritizedSampler
-
-EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "reward_td_dqn.py"
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("reward_td_dqn_example", EXAMPLE)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses resolve their module through sys.modules
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("examples/reward_td_dqn.py")
 
 
 def test_help_documents_every_option(capsys):

@@ -1,20 +1,15 @@
 """benchmarks/maddpg_diagnostics.py: the learning probe runs end to end and its records are sound."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 import torch
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.scripts import ROOT, load_script
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("maddpg_diagnostics", ROOT / "benchmarks" / "maddpg_diagnostics.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/maddpg_diagnostics.py")
 
 
 def test_records_every_interval_and_saves_actors(tmp_path):
