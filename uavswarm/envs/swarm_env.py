@@ -179,7 +179,8 @@ class SwarmEnv(EnvBase):
         self._make_specs()
         self._set_seed(seed)
         self._episode_return = torch.zeros(num_envs, device=self.device)
-        self._observed_memo = None  # (state, obs, gstate, their versions) of the last output
+        # (state, obs, gstate, _snapshot of their tensors) of the last output, for partial resets
+        self._observed_memo = None
         self.battle_state = initial_state(self.const, num_envs, self._generator)
 
     # ------------------------------------------------------------------ scenario
@@ -453,7 +454,8 @@ class SwarmEnv(EnvBase):
         The same distribution as TorchRL's :meth:`EnvBase.rand_action` (uniform over the
         action spec's box, from torch's global generator, so ``torch.manual_seed`` makes it
         reproducible), drawn directly: the generic spec sampler also compares every sample
-        against batch-sized bound tensors, which costs as much as a fifth of a 4096-battle step.
+        against batch-sized bound tensors (at 4096 battles 1.15 ms against 0.44 ms, of a
+        ≈ 17 ms collector step).
 
         Args:
             tensordict: where to write ``("detect", "action")`` and ``("attack", "action")``
