@@ -49,3 +49,35 @@ def test_bad_arguments_are_one_line_errors():
         diag.main(["--every", "0"])
     with pytest.raises(SystemExit, match="--save-actors needs --out"):
         diag.main(["--save-actors"])
+
+
+def test_q_and_realised_return_are_measured_on_the_greedy_battles():
+    """With a constant critic, Q is that constant; with γ = 0, G is the mean reward of the live
+    attack UAVs over the first steps of each battle's first episode, computed here afresh."""
+    diag = _module()
+    from tensordict.nn import TensorDictModule
+
+    from uavswarm.envs import SwarmEnv
+    from uavswarm.maddpg.config import load_recipe
+    from uavswarm.maddpg.trainer import MADDPGTrainer
+
+    trainer = MADDPGTrainer(load_recipe(ROOT / "recipes" / "maddpg_smoke.toml"))
+
+    class Constant(torch.nn.Module):
+        def forward(self, state):
+            return torch.full((*state.shape[:-1], 3, 2), 0.5)
+
+    trainer.learner.critics["attack"] = TensorDictModule(Constant(), in_keys=["state"],
+                                                         out_keys=[("attack", "state_action_value")])
+    env = SwarmEnv("train-1", num_envs=4, seed=3, max_steps=30)
+    rec = diag.diagnose(trainer, env, seed=3, gamma=0.0)
+    assert rec["q"] == pytest.approx(0.5) and rec["q0"] == pytest.approx(0.5)
+
+    env.set_seed(3)
+    with torch.no_grad():
+        td = env.rollout(31, policy=trainer.policy, break_when_any_done=False)
+    done = td["next", "done"].squeeze(-1)
+    live = diag.first_episode_mask(done).unsqueeze(-1) & td["attack", "alive"].squeeze(-1)
+    reward = td["next", "attack", "reward"].squeeze(-1)
+    assert rec["G"] == pytest.approx(float(reward[live].mean()), abs=1e-6)
+    assert rec["G0"] == pytest.approx(float(reward[:, 0].mean()), abs=1e-6)
