@@ -123,6 +123,9 @@ class MADDPGConfig(Config):
         actor_preact_l2: weight of an L2 penalty on the actors' pre-tanh motion outputs
             (turn rate and acceleration), added to the actor loss; it keeps the deterministic
             policy off the saturated, zero-gradient ends of tanh (bang-bang turns). ``0``: off.
+        n_step: critic targets over up to ``n_step`` steps of reward before bootstrapping
+            with ``γ^k`` (:mod:`uavswarm.maddpg.nstep`; cut at episode and batch ends); ``1``
+            is the paper's one-step target.
 
     Examples:
         >>> MADDPGConfig().gamma
@@ -143,8 +146,10 @@ class MADDPGConfig(Config):
     target_noise_clip: float = 0.5
     policy_delay: int = 1
     actor_preact_l2: float = 0.0
+    n_step: int = 1
 
     def check(self) -> None:
+        check_range("n_step", self.n_step, 1, 64)
         check_range("actor_preact_l2", self.actor_preact_l2, 0.0)
         check_range("target_noise", self.target_noise, 0.0)
         check_range("target_noise_clip", self.target_noise_clip, 0.0)

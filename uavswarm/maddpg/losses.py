@@ -9,6 +9,8 @@ group, keyed by nested keys (``(group, "state_action_value")``, ``(group, "rewar
   actions that our centralized critic reads. Here the next joint action is made by the
   **target actors of all groups** (the group losses are bound to each other), then scored by
   this group's target critic; TorchRL's TD(0) estimator forms ``r + γ(1-terminated)Q'``.
+  For ``k``-step transitions (``maddpg.n_step > 1``, :mod:`uavswarm.maddpg.nstep`) the
+  stored ``γ^k`` replaces ``γ``.
 * **Actor loss** (eq. 11/13): as in ``DDPGLoss`` — this group's action comes from its current
   actor, the other groups' actions from the sampled transition, the critic is detached.
 * **Priorities**: ``(group, "td_error")`` holds ``|δ|`` per UAV (eq. 21 uses ``|δ|``;
@@ -42,6 +44,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 
 from uavswarm.maddpg.models import MOTION_DIM
+from uavswarm.maddpg.nstep import BOOTSTRAP_DISCOUNT_KEY
 
 __all__ = ["MADDPGGroupLoss", "MADDPGLoss"]
 
@@ -186,7 +189,14 @@ class MADDPGGroupLoss(DDPGLoss):
             self.value_network(td_copy)
         pred_vals = td_copy.get(self.tensor_keys.state_action_value)  # (B, n, K): K critics
         next_value = self.target_next_value(tensordict, next_td)  # (B, n, 1)
-        target_value = self.value_estimator.value_estimate(tensordict, next_value=next_value)  # (B, n, 1)
+        discount = tensordict.get(BOOTSTRAP_DISCOUNT_KEY, None)
+        if discount is None:
+            target_value = self.value_estimator.value_estimate(tensordict, next_value=next_value)  # (B, n, 1)
+        else:  # k-step transitions (maddpg.n_step > 1): y = r^(k) + γ^k (1 - terminated) Q'
+            reward = tensordict.get(("next", *self.tensor_keys.reward))
+            terminated = tensordict.get(("next", *self.tensor_keys.terminated))
+            discount = discount.reshape(*discount.shape[:-1], *([1] * (next_value.ndim - discount.ndim)), 1)
+            target_value = reward + discount * (~terminated).to(next_value.dtype) * next_value
         loss_value = distance_loss(
             pred_vals, target_value.expand_as(pred_vals), loss_function=self.loss_function
         ).sum(-1)  # (B, n): the critics' losses summed

@@ -26,8 +26,10 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import PrioritizedSampler, RandomSampler, RoundRobinWriter
 
 from uavswarm.maddpg.config import ReplayConfig
+from uavswarm.maddpg.nstep import BOOTSTRAP_DISCOUNT_KEY, n_step_transitions
 
-__all__ = ["make_replay_buffer", "add_team_reward", "transition_keys", "TEAM_REWARD_KEY", "PRIORITY_KEY"]
+__all__ = ["make_replay_buffer", "add_team_reward", "transition_keys", "stored_transitions", "TEAM_REWARD_KEY",
+           "PRIORITY_KEY"]
 
 #: Reward the Reward-TD sampler ranks (eq. 22): the team's summed reward of the transition.
 TEAM_REWARD_KEY = ("next", "team_reward")
@@ -35,12 +37,14 @@ TEAM_REWARD_KEY = ("next", "team_reward")
 PRIORITY_KEY = "td_error"
 
 
-def transition_keys(groups: Sequence[str]) -> list:
+def transition_keys(groups: Sequence[str], n_step: int = 1) -> list:
     """The keys of a collected transition that replay stores: what the MADDPG losses and the
     Reward-TD sampler read (episode outcomes, OU state and collector ids are left out).
 
     Args:
         groups: the agent groups, e.g. ``["detect", "attack"]``.
+        n_step: ``maddpg.n_step``; above 1 the transitions also carry their ``γ^k``
+            (:data:`uavswarm.maddpg.nstep.BOOTSTRAP_DISCOUNT_KEY`).
 
     Examples:
         >>> len(transition_keys(["detect", "attack"]))
@@ -50,7 +54,31 @@ def transition_keys(groups: Sequence[str]) -> list:
     for g in groups:
         keys += [(g, "observation"), (g, "action"), (g, "alive")]
         keys += [("next", g, k) for k in ("observation", "reward", "done", "terminated", "alive")]
+    if n_step > 1:
+        keys.append(BOOTSTRAP_DISCOUNT_KEY)
     return keys
+
+
+def stored_transitions(batch: TensorDictBase, groups: Sequence[str], n_step: int = 1, gamma: float = 0.95) -> TensorDictBase:
+    """What replay stores of a collected ``(envs, T)`` batch: its ``k``-step transitions when
+    ``n_step > 1`` (:func:`uavswarm.maddpg.nstep.n_step_transitions`), flattened, with the team
+    reward added and only :func:`transition_keys` kept.
+
+    Args:
+        batch: the collector's batch, time in dimension 1.
+        groups: the agent groups.
+        n_step: ``maddpg.n_step``.
+        gamma: ``maddpg.gamma``.
+
+    Returns:
+        the transitions, batch ``(envs · T,)``.
+    """
+    if n_step > 1:
+        needed = [k for k in transition_keys(groups) if k != TEAM_REWARD_KEY] + [("next", "done")]
+        batch = n_step_transitions(batch.select(*needed), n_step, gamma, groups)
+    flat = batch.reshape(-1)
+    add_team_reward(flat, list(groups))
+    return flat.select(*transition_keys(groups, n_step))
 
 
 def add_team_reward(data: TensorDictBase, groups: Sequence[str] | None = None) -> TensorDictBase:

@@ -47,7 +47,7 @@ from uavswarm.checkpoint import (
 from uavswarm.maddpg.config import RecipeConfig
 from uavswarm.maddpg.evaluation import EPISODE_KEYS, EvalResult, _base_env, episode_metrics, evaluate
 from uavswarm.maddpg.learner import MADDPGLearner
-from uavswarm.maddpg.replay_factory import add_team_reward, make_replay_buffer, transition_keys
+from uavswarm.maddpg.replay_factory import make_replay_buffer, stored_transitions
 
 __all__ = ["MADDPGTrainer", "make_logger", "arm_name"]
 
@@ -233,8 +233,8 @@ class MADDPGTrainer:
             batch = next(self._collector_iter)  # (num_envs, T)
             flat = batch.reshape(-1)
             self._record_episodes(flat)
-            add_team_reward(flat, self.groups)
-            data = flat.select(*transition_keys(self.groups))
+            m = self.recipe.maddpg
+            data = stored_transitions(batch, self.groups, m.n_step, m.gamma)
             self.replay_buffer.extend(data)
             self.frames += flat.numel()
             self.learner.step_exploration(flat.numel())

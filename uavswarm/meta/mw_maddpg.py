@@ -47,7 +47,7 @@ from uavswarm.checkpoint import (
 )
 from uavswarm.maddpg.evaluation import EPISODE_KEYS, episode_metrics
 from uavswarm.maddpg.learner import MADDPGLearner
-from uavswarm.maddpg.replay_factory import add_team_reward, make_replay_buffer, transition_keys
+from uavswarm.maddpg.replay_factory import add_team_reward, make_replay_buffer, stored_transitions
 from uavswarm.meta.config import MetaRecipeConfig
 from uavswarm.meta.tasks import LayoutTaskSampler, ScenarioTasks
 from uavswarm.meta.trainer import MetaTrainer
@@ -332,9 +332,10 @@ class MetaMADDPGTrainer:
                 batch = next(iter(collector))
             finally:
                 collector.shutdown()
+        m = self.learner.cfg
+        buffer.extend(stored_transitions(batch, list(self.learner.groups), m.n_step, m.gamma))
         batch = batch.reshape(-1)
-        add_team_reward(batch, list(self.learner.groups))
-        buffer.extend(batch.select(*transition_keys(self.learner.groups)))
+        add_team_reward(batch, list(self.learner.groups))  # one-step team reward, for the stats
         self.frames += frames
         self.learner.step_exploration(frames)
         done = batch.get(("next", "done")).reshape(-1)
