@@ -72,6 +72,10 @@ def stored_transitions(batch: TensorDictBase, groups: Sequence[str], n_step: int
 
     Returns:
         the transitions, batch ``(envs · T,)``.
+
+    Examples:
+        >>> # batch = next(iter(collector))                      # (num_envs, T)
+        >>> # buffer.extend(stored_transitions(batch, ["detect", "attack"], n_step=8, gamma=0.95))
     """
     if n_step > 1:
         needed = [k for k in transition_keys(groups) if k != TEAM_REWARD_KEY] + [("next", "done")]
