@@ -10,14 +10,14 @@ from tests.maddpg.maddpg_synthetic import GROUPS, STATE_DIM, action_specs, make_
 from uavswarm.config import ConfigError
 from uavswarm.maddpg.config import MADDPGConfig, load_recipe
 from uavswarm.maddpg.learner import MADDPGLearner
-from uavswarm.maddpg.nstep import BOOTSTRAP_DISCOUNT_KEY, n_step_transitions
+from uavswarm.maddpg.nstep import STEPS_KEY, n_step_transitions
 from tests.scripts import ROOT
 
 
 def _reference(reward, obs, done, n, gamma):
     """Per-transition loops: sum γ^j r_{t+j} until n steps, a done, or the batch end."""
     e, t_len = done.shape
-    r_out, o_out, d_out = reward.clone(), obs.clone(), torch.empty(e, t_len)
+    r_out, o_out, k_out = reward.clone(), obs.clone(), torch.empty(e, t_len, dtype=torch.long)
     for i in range(e):
         for t in range(t_len):
             acc, k = torch.zeros_like(reward[i, t]), 0
@@ -26,8 +26,8 @@ def _reference(reward, obs, done, n, gamma):
                 k += 1
                 if done[i, t + k - 1] or k == n or t + k == t_len:
                     break
-            r_out[i, t], o_out[i, t], d_out[i, t] = acc, obs[i, t + k - 1], gamma**k
-    return r_out, o_out, d_out
+            r_out[i, t], o_out[i, t], k_out[i, t] = acc, obs[i, t + k - 1], k
+    return r_out, o_out, k_out
 
 
 @pytest.mark.parametrize("n", [2, 3, 5, 9])
@@ -41,27 +41,28 @@ def test_n_step_transitions_match_the_per_step_definition(n):
                         "next": {"done": done.unsqueeze(-1), "g": {"reward": reward, "observation": obs}}}, [e, t_len])
     before = batch.clone()
     out = n_step_transitions(batch, n, gamma, ["g"])
-    r_ref, o_ref, d_ref = _reference(reward, obs, done, n, gamma)
+    r_ref, o_ref, k_ref = _reference(reward, obs, done, n, gamma)
     torch.testing.assert_close(out["next", "g", "reward"], r_ref)
     torch.testing.assert_close(out["next", "g", "observation"], o_ref)
-    torch.testing.assert_close(out[BOOTSTRAP_DISCOUNT_KEY].squeeze(-1), d_ref)
+    assert torch.equal(out["g", STEPS_KEY], k_ref.view(e, t_len, 1, 1).expand(e, t_len, 4, 1))
     assert (batch == before).all()  # the collected batch is left as it was
     assert n_step_transitions(batch, 1, gamma, ["g"]) is batch
 
 
 def test_loss_bootstraps_with_the_stored_discount():
-    """With γ^k stored, the critic target is r + γ^k (1 - terminated) Q'(s', μ'(o'))."""
+    """With k stored per UAV, the critic target is r + γ^k (1 - terminated) Q'(s', μ'(o'))."""
     torch.manual_seed(0)
     learner = MADDPGLearner(GROUPS, STATE_DIM, action_specs(), maddpg=MADDPGConfig())
     td = make_batch(8)
-    discount = torch.rand(8, 1)
-    td.set(BOOTSTRAP_DISCOUNT_KEY, discount)
+    k = torch.randint(1, 9, (8, 1, 1))
+    for g, spec in GROUPS.items():
+        td.set((g, STEPS_KEY), k.expand(8, spec.n_agents, 1).clone())
     learner.loss(td)
     loss = learner.loss_module.group_losses["attack"]
     with torch.no_grad():
         q = learner.critics["attack"](td.clone())["attack", "state_action_value"]
         not_term = (~td["next", "attack", "terminated"]).float()
-        y = td["next", "attack", "reward"] + discount.view(8, 1, 1) * not_term * loss.target_next_value(td)
+        y = td["next", "attack", "reward"] + 0.95 ** k.float() * not_term * loss.target_next_value(td)
     torch.testing.assert_close(td["attack", "td_error"], (q - y).abs())
 
 
@@ -77,10 +78,9 @@ def test_trainer_stores_k_step_transitions():
     recipe = recipe.replace(maddpg=recipe.maddpg.replace(n_step=3))
     trainer = MADDPGTrainer(recipe)
     data = trainer.collect()
-    gamma = recipe.maddpg.gamma
-    discount = data[BOOTSTRAP_DISCOUNT_KEY].squeeze(-1)
-    powers = torch.tensor([gamma**k for k in (1, 2, 3)])
-    assert ((discount.unsqueeze(-1) - powers).abs().amin(-1) < 1e-6).all()
-    assert (discount < gamma - 1e-6).any()  # some transitions span more than one step
+    for g in ("detect", "attack"):
+        steps = data[g, STEPS_KEY]
+        assert set(torch.unique(steps).tolist()) <= {1, 2, 3}
+        assert (steps > 1).any()  # some transitions span more than one step
     out = trainer.train_step() if trainer.ready_to_learn() else trainer.learner.update(trainer.replay_buffer.sample())
     assert torch.isfinite(out["loss_value"])

@@ -10,7 +10,7 @@ group, keyed by nested keys (``(group, "state_action_value")``, ``(group, "rewar
   **target actors of all groups** (the group losses are bound to each other), then scored by
   this group's target critic; TorchRL's TD(0) estimator forms ``r + γ(1-terminated)Q'``.
   For ``k``-step transitions (``maddpg.n_step > 1``, :mod:`uavswarm.maddpg.nstep`) the
-  stored ``γ^k`` replaces ``γ``.
+  estimator reads ``k`` from ``(group, "steps_to_next_obs")`` and uses ``γ^k``.
 * **Actor loss** (eq. 11/13): as in ``DDPGLoss`` — this group's action comes from its current
   actor, the other groups' actions from the sampled transition, the critic is detached.
 * **Priorities**: ``(group, "td_error")`` holds ``|δ|`` per UAV (eq. 21 uses ``|δ|``;
@@ -44,7 +44,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 
 from uavswarm.maddpg.models import MOTION_DIM
-from uavswarm.maddpg.nstep import BOOTSTRAP_DISCOUNT_KEY
+from uavswarm.maddpg.nstep import STEPS_KEY
 
 __all__ = ["MADDPGGroupLoss", "MADDPGLoss"]
 
@@ -120,6 +120,7 @@ class MADDPGGroupLoss(DDPGLoss):
         else:
             self.loss_mask_key = None
         self.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+        self.value_estimator.set_keys(steps_to_next_obs=(group, STEPS_KEY))  # k-step transitions
         # Peers are stored outside _modules so that state_dict() does not duplicate them.
         self.__dict__["_peers"] = {group: self}
 
@@ -189,14 +190,7 @@ class MADDPGGroupLoss(DDPGLoss):
             self.value_network(td_copy)
         pred_vals = td_copy.get(self.tensor_keys.state_action_value)  # (B, n, K): K critics
         next_value = self.target_next_value(tensordict, next_td)  # (B, n, 1)
-        discount = tensordict.get(BOOTSTRAP_DISCOUNT_KEY, None)
-        if discount is None:
-            target_value = self.value_estimator.value_estimate(tensordict, next_value=next_value)  # (B, n, 1)
-        else:  # k-step transitions (maddpg.n_step > 1): y = r^(k) + γ^k (1 - terminated) Q'
-            reward = tensordict.get(("next", *self.tensor_keys.reward))
-            terminated = tensordict.get(("next", *self.tensor_keys.terminated))
-            discount = discount.reshape(*discount.shape[:-1], *([1] * (next_value.ndim - discount.ndim)), 1)
-            target_value = reward + discount * (~terminated).to(next_value.dtype) * next_value
+        target_value = self.value_estimator.value_estimate(tensordict, next_value=next_value)  # (B, n, 1)
         loss_value = distance_loss(
             pred_vals, target_value.expand_as(pred_vals), loss_function=self.loss_function
         ).sum(-1)  # (B, n): the critics' losses summed

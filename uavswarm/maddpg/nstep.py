@@ -4,8 +4,9 @@ The paper's critics regress to the one-step target ``r + γ(1 - terminated)Q'(s'
 (Algorithm 2). With ``n_step = n > 1`` the trainers turn every collected transition into a
 ``k``-step one before it is stored: the rewards of the next ``k`` steps, discounted, replace
 its reward, the ``"next"`` entries become those ``k - 1`` steps later, and
-:data:`BOOTSTRAP_DISCOUNT_KEY` holds ``γ^k``, which :class:`~uavswarm.maddpg.losses.MADDPGGroupLoss`
-then uses in place of ``γ``. ``k = n``, except that it is cut at the end of an episode (done,
+``(group, STEPS_KEY)`` holds ``k`` for each UAV: TorchRL's ``steps_to_next_obs``, which the
+TD(0) estimator of :class:`~uavswarm.maddpg.losses.MADDPGGroupLoss` turns into ``γ^k`` (as
+for TorchRL's own ``MultiStepTransform``). ``k = n``, except that it is cut at the end of an episode (done,
 so also at a truncation, which then bootstraps from its last observation) and at the end of
 the collected batch, so no state is carried between batches and checkpoints are unaffected.
 The Reward-TD sampler then ranks the ``k``-step team reward.
@@ -18,10 +19,11 @@ from typing import Sequence
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["n_step_transitions", "BOOTSTRAP_DISCOUNT_KEY"]
+__all__ = ["n_step_transitions", "STEPS_KEY"]
 
-#: ``γ^k`` of a ``k``-step transition, float ``(*B, 1)``; absent for one-step transitions.
-BOOTSTRAP_DISCOUNT_KEY = "bootstrap_discount"
+#: Per group, ``k`` of a ``k``-step transition, int64 ``(*B, n_group, 1)`` (TorchRL's key, read by
+#: its value estimators); absent for one-step transitions.
+STEPS_KEY = "steps_to_next_obs"
 
 
 def n_step_transitions(batch: TensorDictBase, n: int, gamma: float, groups: Sequence[str]) -> TensorDictBase:
@@ -37,7 +39,7 @@ def n_step_transitions(batch: TensorDictBase, n: int, gamma: float, groups: Sequ
 
     Returns:
         a new tensordict of the same shape (``batch`` is not modified) with the ``k``-step
-        rewards and ``"next"`` entries and :data:`BOOTSTRAP_DISCOUNT_KEY` ``= γ^k``.
+        rewards and ``"next"`` entries and ``(group, STEPS_KEY) = k``.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -47,8 +49,8 @@ def n_step_transitions(batch: TensorDictBase, n: int, gamma: float, groups: Sequ
         >>> out = n_step_transitions(td, 3, 0.5, ["g"])
         >>> out["next", "g", "reward"][0, :, 0, 0].tolist(), out["next", "obs"][0, :, 0].tolist()
         ([1.5, 1.0, 1.0], [2.0, 2.0, 3.0])
-        >>> out["bootstrap_discount"][0, :, 0].tolist()
-        [0.25, 0.5, 0.5]
+        >>> out["g", "steps_to_next_obs"][0, :, 0, 0].tolist()
+        [2, 1, 1]
     """
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"n={n!r} must be a positive int")
@@ -63,7 +65,7 @@ def n_step_transitions(batch: TensorDictBase, n: int, gamma: float, groups: Sequ
     reward_keys = [(g, "reward") for g in groups]
     other_keys = [k for k in nxt.keys(include_nested=True, leaves_only=True)
                   if (k if isinstance(k, tuple) else (k,)) not in reward_keys]
-    discount = torch.full((e, t_len), float(gamma), device=batch.device)
+    steps = torch.ones((e, t_len), dtype=torch.long, device=batch.device)
     extends = torch.ones((e, t_len), dtype=torch.bool, device=batch.device)
     for j in range(1, min(n, t_len)):
         span = t_len - j
@@ -77,10 +79,12 @@ def n_step_transitions(batch: TensorDictBase, n: int, gamma: float, groups: Sequ
         for key in other_keys:
             dst, src = out_next.get(key), nxt.get(key)
             dst[:, :span] = torch.where(_expand(step, src), src[:, j:], dst[:, :span])
-        discount = torch.where(extends, discount * gamma, discount)
+        steps = steps + extends.long()
     out = batch.clone(False)  # new structure, shared leaves; "next" is replaced below
     out.set("next", out_next)
-    out.set(BOOTSTRAP_DISCOUNT_KEY, discount.unsqueeze(-1))
+    for g in groups:  # one k per UAV: the estimator raises γ to it in the reward's shape
+        n_agents = nxt.get((g, "reward")).shape[2]
+        out.set((g, STEPS_KEY), steps.view(e, t_len, 1, 1).expand(e, t_len, n_agents, 1).clone())
     return out
 
 

@@ -26,7 +26,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import PrioritizedSampler, RandomSampler, RoundRobinWriter
 
 from uavswarm.maddpg.config import ReplayConfig
-from uavswarm.maddpg.nstep import BOOTSTRAP_DISCOUNT_KEY, n_step_transitions
+from uavswarm.maddpg.nstep import STEPS_KEY, n_step_transitions
 
 __all__ = ["make_replay_buffer", "add_team_reward", "transition_keys", "stored_transitions", "TEAM_REWARD_KEY",
            "PRIORITY_KEY"]
@@ -43,8 +43,8 @@ def transition_keys(groups: Sequence[str], n_step: int = 1) -> list:
 
     Args:
         groups: the agent groups, e.g. ``["detect", "attack"]``.
-        n_step: ``maddpg.n_step``; above 1 the transitions also carry their ``γ^k``
-            (:data:`uavswarm.maddpg.nstep.BOOTSTRAP_DISCOUNT_KEY`).
+        n_step: ``maddpg.n_step``; above 1 the transitions also carry each group's ``k``
+            (:data:`uavswarm.maddpg.nstep.STEPS_KEY`).
 
     Examples:
         >>> len(transition_keys(["detect", "attack"]))
@@ -55,7 +55,7 @@ def transition_keys(groups: Sequence[str], n_step: int = 1) -> list:
         keys += [(g, "observation"), (g, "action"), (g, "alive")]
         keys += [("next", g, k) for k in ("observation", "reward", "done", "terminated", "alive")]
     if n_step > 1:
-        keys.append(BOOTSTRAP_DISCOUNT_KEY)
+        keys += [(g, STEPS_KEY) for g in groups]
     return keys
 
 
@@ -77,12 +77,12 @@ def stored_transitions(batch: TensorDictBase, groups: Sequence[str], n_step: int
         >>> # batch = next(iter(collector))                      # (num_envs, T)
         >>> # buffer.extend(stored_transitions(batch, ["detect", "attack"], n_step=8, gamma=0.95))
     """
+    kept = [k for k in transition_keys(groups, n_step) if k != TEAM_REWARD_KEY]
     if n_step > 1:
-        needed = [k for k in transition_keys(groups) if k != TEAM_REWARD_KEY] + [("next", "done")]
-        batch = n_step_transitions(batch.select(*needed), n_step, gamma, groups)
-    flat = batch.reshape(-1)
-    add_team_reward(flat, list(groups))
-    return flat.select(*transition_keys(groups, n_step))
+        one_step = [k for k in transition_keys(groups) if k != TEAM_REWARD_KEY]
+        batch = n_step_transitions(batch.select(*one_step, ("next", "done")), n_step, gamma, groups)
+    flat = batch.select(*kept).reshape(-1)  # select first: only the stored keys are reshaped
+    return add_team_reward(flat, list(groups))
 
 
 def add_team_reward(data: TensorDictBase, groups: Sequence[str] | None = None) -> TensorDictBase:
