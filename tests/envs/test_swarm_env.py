@@ -134,6 +134,53 @@ def test_partial_reset_observations_equal_a_full_observation(tamper):
     assert torch.equal(torch.cat((out["detect", "observation"], out["attack", "observation"]), 1), obs)
 
 
+@pytest.mark.parametrize("tamper", [None, "observation", "replaced"])
+def test_auto_reset_merge_equals_torchrl_merge(tamper):
+    """``step_and_maybe_reset`` gives the same tensordicts as TorchRL's own row-by-row merge of
+    partial resets (``EnvBase._reset_proc_data``), both when the env skips that merge (the input
+    is its unmodified last output) and when the input was changed in place or replaced, where it
+    must fall back to it. Breaking the skip (e.g. not zeroing the actions of reset rows, or not
+    checking identity) fails here."""
+    from torchrl.envs import EnvBase
+
+    env = SwarmEnv("random", num_envs=64, seed=5)
+    ref = SwarmEnv("random", num_envs=64, seed=5)
+    ref._reset_proc_data = lambda td, td_reset: EnvBase._reset_proc_data(ref, td, td_reset)
+    skipped = []
+    extra_keys = env._extra_keys
+    env._extra_keys = lambda *a: skipped.append(extra_keys(*a)) or skipped[-1]
+    td, td_ref = env.reset(), ref.reset()
+    partial = 0
+    for i in range(320):
+        torch.manual_seed(i)
+        td = env.rand_action(td)
+        torch.manual_seed(i)
+        td_ref = ref.rand_action(td_ref)
+        out, td = env.step_and_maybe_reset(td) if not tamper else (env.step(td), None)
+        out_ref, td_ref = ref.step_and_maybe_reset(td_ref) if not tamper else (ref.step(td_ref), None)
+        if tamper:
+            from torchrl.envs.utils import step_mdp
+
+            td, td_ref = step_mdp(out, exclude_action=False), step_mdp(out_ref, exclude_action=False)
+            if tamper == "observation":
+                td["attack", "observation"].mul_(0.5)
+                td_ref["attack", "observation"].mul_(0.5)
+            else:
+                td["state"] = td["state"] + 0.25
+                td_ref["state"] = td_ref["state"] + 0.25
+            td, td_ref = env.maybe_reset(td), ref.maybe_reset(td_ref)
+        done = out["next", "done"].squeeze(-1)
+        partial += bool(done.any() and not done.all())
+        assert (out == out_ref).all(), i
+        assert set(td.keys(True, True)) == set(td_ref.keys(True, True))
+        assert (td == td_ref).all(), i
+    assert partial >= 5
+    if tamper:  # an observation written in place already stops the copy in _reset itself
+        assert all(s is None for s in skipped) and (tamper == "observation" or skipped)
+    else:
+        assert sum(s is not None for s in skipped) >= 5
+
+
 def test_rand_action_is_uniform_over_the_action_spec():
     """rand_action draws uniform actions in [-1, 1) of the spec's shapes from torch's global
     generator: in the spec, mean ≈ 0 and variance ≈ 1/3, reproducible under manual_seed, and

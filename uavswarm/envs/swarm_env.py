@@ -16,6 +16,7 @@ import functools
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import expand_as_right
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
@@ -181,6 +182,10 @@ class SwarmEnv(EnvBase):
         self._episode_return = torch.zeros(num_envs, device=self.device)
         # (state, obs, gstate, _snapshot of their tensors) of the last output, for partial resets
         self._observed_memo = None
+        # {key: (tensor, version)} of every leaf of the last output, and whether the last
+        # partial reset output kept the other battles' rows of it (see _reset_proc_data)
+        self._last_leaves: dict = {}
+        self._kept_leaves: dict | None = None
         self.battle_state = initial_state(self.const, num_envs, self._generator)
 
     # ------------------------------------------------------------------ scenario
@@ -323,6 +328,7 @@ class SwarmEnv(EnvBase):
     # ------------------------------------------------------------------ reset / step
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = self._reset_mask(tensordict)
+        kept, self._kept_leaves = self._last_leaves, None
         false = torch.zeros((self.num_envs,), dtype=torch.bool, device=self.device)
         # Never in place: earlier outputs (e.g. ``alive``, ``("episode", "return")``) may be
         # views of the current tensors and must keep their values.
@@ -345,7 +351,57 @@ class SwarmEnv(EnvBase):
         # the last step's observations (a copy: that step's output keeps its values).
         obs, gstate = (t.clone() for t in last)
         obs[mask], gstate[mask] = observe_and_state(fresh, self.const)
-        return self._output(state, false, false, obs, gstate)
+        out = self._output(state, false, false, obs, gstate)
+        # every row of a battle not reset equals the last output's: flags false (it was not
+        # done), episode statistics and return of the unchanged state, observations copied
+        self._kept_leaves = kept
+        return out
+
+    def _reset_proc_data(self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        """TorchRL's merge of a partial reset, without its per-key ``where`` where that is a no-op.
+
+        :class:`~torchrl.envs.EnvBase` merges the reset output into the input ``tensordict``
+        row by row: ``torch.where`` on the root ``"_reset"`` over every key, a new copy of each
+        tensor, and zeros in the reset rows of input keys the reset does not output (the
+        actions). When the input holds this env's last output (the same tensors, unmodified: the
+        auto-reset of ``step_and_maybe_reset`` and of collectors), the reset output already
+        carries the rows of the battles not reset, so those keys are simply replaced; the result
+        is the same tensordict.
+        """
+        kept, self._kept_leaves = self._kept_leaves, None
+        extra = None if tensordict is None or kept is None else self._extra_keys(tensordict, kept, tensordict_reset)
+        if extra is None:
+            return super()._reset_proc_data(tensordict, tensordict_reset)
+        self._complete_done(self.full_done_spec, tensordict_reset)
+        self._reset_check_done(tensordict, tensordict_reset)
+        keep = ~tensordict.get("_reset").reshape(self.num_envs)
+        for key in self.reset_keys:
+            tensordict.pop(key, None)
+        for key in extra:  # zero-padded reset rows, as the where merge gives them
+            value = tensordict.get(key)
+            tensordict.set(key, torch.where(expand_as_right(keep, value), value, torch.zeros((), dtype=value.dtype, device=value.device)))
+        return tensordict.update(tensordict_reset, update_batch_size=True)
+
+    def _extra_keys(self, tensordict: TensorDictBase, leaves: dict, reset_out: TensorDictBase) -> list | None:
+        """The input keys the reset does not output, if every other leaf of ``tensordict`` (the
+        reset flags aside) is a leaf of the last output, the same tensor not written since, and
+        the reset outputs no other key; else ``None`` (the general merge is needed)."""
+        if "_reset" not in tensordict.keys():
+            return None
+        reset_keys = set(self.reset_keys)
+        out_keys = set(reset_out.keys(True, True))
+        shared, extra = 0, []
+        for key, value in tensordict.items(True, True):
+            if key in reset_keys:
+                continue
+            if key not in out_keys:
+                extra.append(key)
+                continue
+            ref = leaves.get(key)
+            if ref is None or value is not ref[0] or value._version != ref[1]:
+                return None
+            shared += 1
+        return extra if shared == len(out_keys) else None
 
     def _last_observed(self, state: BattleState) -> tuple[torch.Tensor, torch.Tensor] | None:
         """The observations and global state last output for ``state``, if still unmodified.
@@ -445,7 +501,9 @@ class SwarmEnv(EnvBase):
         episode["return"] = self._episode_return.unsqueeze(-1)
         out["episode"] = new(episode, batch_size=self.batch_size, device=dev)
         out.update(state=gstate, done=done, terminated=terminated, truncated=truncated.unsqueeze(-1))
-        return new(out, batch_size=self.batch_size, device=dev)
+        td = new(out, batch_size=self.batch_size, device=dev)
+        self._last_leaves = {key: (t, t._version) for key, t in td.items(True, True)}
+        return td
 
     # ------------------------------------------------------------------ actions
     def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
