@@ -69,6 +69,13 @@ def test_loss_bootstraps_with_the_stored_discount():
 def test_n_step_is_validated():
     with pytest.raises(ConfigError, match="n_step"):
         MADDPGConfig(n_step=0)
+    # more steps than a collected batch holds per battle would silently act as that many
+    from uavswarm.maddpg.config import RecipeConfig
+
+    ok = {"train": {"num_envs": 64, "frames_per_batch": 1024}, "maddpg": {"n_step": 16}}
+    assert RecipeConfig.from_dict(ok).maddpg.n_step == 16
+    with pytest.raises(ConfigError, match=r"maddpg.n_step=17 is more than the 16 steps"):
+        RecipeConfig.from_dict({**ok, "maddpg": {"n_step": 17}})
 
 
 def test_trainer_stores_k_step_transitions():

@@ -124,7 +124,8 @@ class MADDPGConfig(Config):
             (turn rate and acceleration), added to the actor loss; it keeps the deterministic
             policy off the saturated, zero-gradient ends of tanh (bang-bang turns). ``0``: off.
         n_step: critic targets over up to ``n_step`` steps of reward before bootstrapping
-            with ``γ^k`` (:mod:`uavswarm.maddpg.nstep`; cut at episode and batch ends); ``1``
+            with ``γ^k`` (:mod:`uavswarm.maddpg.nstep`; cut at episode and batch ends, so at
+            most ``frames_per_batch / num_envs`` steps, which a recipe checks); ``1``
             is the paper's one-step target.
 
     Examples:
@@ -398,6 +399,12 @@ class RecipeConfig(Config):
         if self.replay.capacity < self.maddpg.minibatch_size:
             raise ConfigError(
                 f"replay.capacity={self.replay.capacity} is smaller than maddpg.minibatch_size={self.maddpg.minibatch_size}"
+            )
+        steps = self.train.frames_per_batch // self.train.num_envs
+        if self.maddpg.n_step > steps:
+            raise ConfigError(
+                f"maddpg.n_step={self.maddpg.n_step} is more than the {steps} steps per battle of a collected batch "
+                f"(train.frames_per_batch / train.num_envs), where k-step targets are cut"
             )
 
 
