@@ -91,9 +91,17 @@ def main(argv=None) -> int:
         raise SystemExit(f"error: {err}") from None
 
     recipe = load_recipe(args.recipe)
-    recipe = recipe.replace(train=recipe.train.replace(scenario=args.scenario, seed=args.seed, eval_every=0,
-                                                        checkpoint_every=0, progress_bar=False))
     eval_seed = 12345
+    # A recipe with a policy gate (train.revert_margin) keeps its own periodic evaluations: they
+    # are part of its training, so their time counts, and they must not run on the battles
+    # measured here.
+    gated = recipe.train.revert_margin is not None
+    if gated and recipe.train.eval_seed in (None, eval_seed, eval_seed + 1):
+        raise SystemExit(f"error: {args.recipe}: a gated recipe needs a train.eval_seed other than {eval_seed} "
+                         f"and {eval_seed + 1}, the seeds of this benchmark's evaluations")
+    recipe = recipe.replace(train=recipe.train.replace(scenario=args.scenario, seed=args.seed,
+                                                        eval_every=recipe.train.eval_every if gated else 0,
+                                                        checkpoint_every=0, progress_bar=False))
     lines = [
         f"# MADDPG learning on {args.scenario} (recipe `{Path(args.recipe).name}`, seed {args.seed})",
         "",
@@ -119,7 +127,8 @@ def main(argv=None) -> int:
 
     def row(train_s: float) -> str:
         res = evaluate(trainer.policy, scenario, num_battles=args.battles, seed=eval_seed)
-        trainer.track_best(res)
+        if not gated:  # a gated trainer selects on its own evaluations
+            trainer.track_best(res)
         line = (
             f"| {train_s / 60:.1f} | {trainer.frames} | {trainer.learner.num_updates} | {trainer.episodes} | "
             f"{res.success_rate} | {res.reward} | {res.ruin_number} |"
@@ -138,13 +147,17 @@ def main(argv=None) -> int:
             lines.append(row(train_s))
             next_eval += args.eval_every * 60
     # The evaluations above select the best policy; a fresh seed gives an unbiased figure for it.
+    if trainer.best is None:  # a gated run too short for one gate evaluation
+        trainer.track_best(evaluate(trainer.policy, scenario, num_battles=args.battles, seed=eval_seed))
     best = trainer.best
     fresh = evaluate(trainer.best_policy(), scenario, num_battles=args.battles, seed=eval_seed + 1)
+    selection = (f"the gate's evaluations (seed {recipe.train.eval_seed}, every {recipe.train.eval_every} iterations; "
+                 f"{trainer.reverts} reverts)" if gated else "these evaluations")
     lines += [
         "",
-        f"Best policy of these evaluations: from {best['frames']} frames, success {best['success_rate']:.2f} % "
-        f"(selection seed {eval_seed}); re-evaluated on seed {eval_seed + 1}: success {fresh.success_rate} %, "
-        f"reward {fresh.reward}, ruin number {fresh.ruin_number}.",
+        f"Best policy of {selection}: from {best['frames']} frames, success {best['success_rate']:.2f} % "
+        f"(selection seed {recipe.train.eval_seed if gated else eval_seed}); re-evaluated on seed {eval_seed + 1}: "
+        f"success {fresh.success_rate} %, reward {fresh.reward}, ruin number {fresh.ruin_number}.",
     ]
     print(lines[-1], flush=True)
     recipe_arg = "" if Path(args.recipe).resolve() == (ROOT / "recipes" / "maddpg_rper_forget.toml").resolve() else (

@@ -180,8 +180,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         raise SystemExit("error: --save-actors needs --out")
     torch.set_num_threads(args.threads)
     recipe = load_recipe(args.recipe)
-    recipe = recipe.replace(train=recipe.train.replace(seed=args.seed, eval_every=0, checkpoint_every=0,
-                                                        progress_bar=False))
+    gated = recipe.train.revert_margin is not None  # the gate's own evaluations are part of training
+    recipe = recipe.replace(train=recipe.train.replace(seed=args.seed, eval_every=recipe.train.eval_every if gated else 0,
+                                                        checkpoint_every=0, progress_bar=False))
     trainer = MADDPGTrainer(recipe)
     env = SwarmEnv(recipe.train.scenario, num_envs=args.battles, seed=args.eval_seed)
     out = Path(args.out) if args.out else None

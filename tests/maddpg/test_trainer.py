@@ -242,3 +242,78 @@ def test_best_policy_is_kept_from_the_best_evaluation_and_survives_a_checkpoint(
     assert resumed.track_best(result(75.0, 0.0))  # a higher success replaces it
     torch.testing.assert_close(resumed.best_policy()(obs.clone())["attack", "action"],
                                resumed.policy(obs.clone())["attack", "action"])
+
+
+def _result(success, reward=0.0, n=4):
+    from uavswarm.maddpg.evaluation import summarize
+
+    return summarize({"reward": torch.full((n,), reward), "success_rate": torch.full((n,), success),
+                      "ruin_number": torch.zeros(n), "detect_alive": torch.zeros(n), "attack_alive": torch.zeros(n)})
+
+
+def _gated_recipe(margin=10.0, eval_every=1000):
+    r = small_recipe()
+    return r.replace(train=r.train.replace(eval_every=eval_every, eval_seed=77, revert_margin=margin))
+
+
+def test_revert_margin_is_validated():
+    from uavswarm.config import ConfigError
+
+    r = small_recipe()
+    with pytest.raises(ConfigError, match="revert_margin=5.0 needs eval_every > 0"):
+        r.train.replace(eval_every=0, revert_margin=5.0)
+    with pytest.raises(ConfigError, match="revert_margin"):
+        r.train.replace(eval_every=1, revert_margin=150.0)
+    assert r.train.revert_margin is None  # off by default: the paper's loop
+
+
+def test_gate_restores_the_best_actor_side_and_keeps_the_critics(tmp_path):
+    """Within the margin the current actors are kept; more than the margin below the best, the
+    actors, target actors and actor optimizer state become exactly those of the best evaluation,
+    while the critics keep their later training; the gate's record survives a checkpoint."""
+    trainer = MADDPGTrainer(_gated_recipe(), output_dir=tmp_path, env_fn=env_fn)
+    trainer.train(frames=64, progress=False)
+    assert not trainer.gate(_result(50.0))  # becomes the best
+    best = {k: v.clone() for k, v in trainer.learner.state_dict().items()}
+    best_opt = trainer.learner.actor_optimizer.state_dict()["state"][0]["exp_avg"].clone()
+    trainer.train(frames=64, progress=False)
+    moved = trainer.learner.state_dict()
+    actor_keys = [k for k in best if k.startswith("actors.") or ".target_actor_network_params." in k]
+    critic_keys = [k for k in best if k.startswith("critics.")]
+    assert actor_keys and critic_keys
+    assert all(not torch.equal(best[k], moved[k]) for k in critic_keys if k.endswith("weight"))
+    assert any(not torch.equal(best[k], moved[k]) for k in actor_keys)
+    assert not trainer.gate(_result(41.0))  # 9 points below: kept
+    assert trainer.reverts == 0 and any(not torch.equal(best[k], trainer.learner.state_dict()[k]) for k in actor_keys)
+    assert trainer.gate(_result(39.0))  # 11 points below: restored
+    now = trainer.learner.state_dict()
+    for k in actor_keys:
+        assert torch.equal(now[k], best[k]), k
+    for k in critic_keys:
+        assert torch.equal(now[k], moved[k]), k
+    assert torch.equal(trainer.learner.actor_optimizer.state_dict()["state"][0]["exp_avg"], best_opt)
+    # the acting policies are built on the same actor modules: they act as the best one again
+    obs = trainer.env.reset()
+    torch.testing.assert_close(trainer.policy(obs.clone())["attack", "action"],
+                               trainer.best_policy()(obs.clone())["attack", "action"])
+    trainer.train(frames=32, progress=False)
+    trainer.save_checkpoint()
+    resumed = MADDPGTrainer(_gated_recipe(), output_dir=tmp_path, env_fn=env_fn, resume=True)
+    assert resumed.reverts == 1
+    assert resumed.gate(_result(0.0))
+    for k in actor_keys:
+        assert torch.equal(resumed.learner.state_dict()[k], best[k]), k
+
+
+def test_train_gates_every_periodic_evaluation_on_its_own_seed(tmp_path):
+    """train() evaluates every eval_every iterations on train.eval_seed and gates on the result."""
+    trainer = MADDPGTrainer(_gated_recipe(margin=0.0, eval_every=1), output_dir=tmp_path, env_fn=env_fn)
+    seeds, successes = [], iter([0.0, 50.0, 25.0, 60.0, 10.0, 10.0])
+    trainer.evaluate = lambda scenario=None, *, num_battles=None, seed=None: (seeds.append(seed), _result(next(successes)))[1]
+    for _ in range(6):  # one iteration each
+        trainer.train(frames=32, progress=False)
+    assert seeds == [77] * 6 and trainer.iterations == 6
+    assert trainer.reverts == 3  # 25 < 50, and 10, 10 < 60
+    assert trainer.best["success_rate"] == 60.0
+    rows = list(csv.reader(open(next((tmp_path).rglob("reverts.csv")))))
+    assert [float(r[-1]) for r in rows][-1] == 3.0

@@ -291,6 +291,16 @@ class TrainConfig(Config):
         seed: seeds torch, the env and the buffer.
         eval_every: evaluate (no noise) every this many iterations; 0 disables.
         eval_battles: battles per evaluation.
+        eval_seed: seed of those periodic evaluations; ``None``: ``eval.seed``, the seed of the
+            final Table 4 evaluation. Give it another seed when the periodic evaluations select
+            a policy (``revert_margin``, :meth:`MADDPGTrainer.track_best`), so that the final
+            figure is not measured on the battles the selection was made on.
+        revert_margin: policy gate, not in the paper (off with ``None``): at each periodic
+            evaluation whose success rate is more than this many percentage points below the
+            best one so far, the actors, their target copies and the actors' optimizer state
+            are restored to those of the best evaluation; the critics keep what they learned.
+            The acting policy then stays near the best one found while training continues from
+            it (as AlphaGo Zero's evaluator keeps the best player). Needs ``eval_every > 0``.
         checkpoint_every: save a checkpoint every this many iterations; 0 disables.
         keep_checkpoints: how many complete checkpoints to keep.
         progress_bar: show a tqdm bar.
@@ -306,6 +316,8 @@ class TrainConfig(Config):
     seed: int = 0
     eval_every: int = 50
     eval_battles: int = 64
+    eval_seed: int | None = None
+    revert_margin: float | None = None
     checkpoint_every: int = 100
     keep_checkpoints: int = 2
     progress_bar: bool = True
@@ -323,6 +335,10 @@ class TrainConfig(Config):
         check_range("warmup_frames", self.warmup_frames, 0)
         check_range("eval_every", self.eval_every, 0)
         check_range("eval_battles", self.eval_battles, 1)
+        if self.revert_margin is not None:
+            check_range("revert_margin", self.revert_margin, 0.0, 100.0)
+            if not self.eval_every:
+                raise ConfigError(f"revert_margin={self.revert_margin} needs eval_every > 0 (the evaluations it gates on)")
         check_range("checkpoint_every", self.checkpoint_every, 0)
         check_range("keep_checkpoints", self.keep_checkpoints, 1)
         check_device("device", self.device)

@@ -12,6 +12,8 @@ collector (:attr:`exploration_policy`) and by evaluation (:attr:`policy`). The l
 
 from __future__ import annotations
 
+import copy
+
 from typing import Mapping
 
 import torch
@@ -170,6 +172,36 @@ class MADDPGLearner(nn.Module):
             noise.step(frames)
 
     # ------------------------------------------------------------------ state
+    def actor_state(self) -> dict:
+        """A copy of everything on the actors' side: actors, target actors, actor optimizer.
+
+        What :meth:`load_actor_state` restores (the trainer's ``revert_margin`` gate); the
+        critics, their targets and optimizer are not in it.
+
+        Examples:
+            >>> # saved = learner.actor_state(); ...; learner.load_actor_state(saved)
+        """
+        return {
+            "modules": {k: v.detach().clone() for k, v in self.state_dict().items() if self._is_actor_key(k)},
+            "actor_optimizer": copy.deepcopy(self.actor_optimizer.state_dict()),
+        }
+
+    @staticmethod
+    def _is_actor_key(key: str) -> bool:
+        return key.startswith("actors.") or ".target_actor_network_params." in key
+
+    def load_actor_state(self, state: Mapping) -> None:
+        """Restore a copy made by :meth:`actor_state` (in place: policies built on the actors follow).
+
+        Args:
+            state: the output of :meth:`actor_state`.
+        """
+        missing = [k for k in self.state_dict() if self._is_actor_key(k) and k not in state["modules"]]
+        result = self.load_state_dict(state["modules"], strict=False)
+        if missing or result.unexpected_keys:
+            raise KeyError(f"actor state does not fit these actors: missing {missing}, unexpected {result.unexpected_keys}")
+        self.actor_optimizer.load_state_dict(copy.deepcopy(state["actor_optimizer"]))
+
     def full_state_dict(self) -> dict:
         """Networks, target networks, optimisers, noise scales and counters (tensors only)."""
         return {

@@ -181,6 +181,8 @@ class MADDPGTrainer:
         self._eval_env = None
         #: the best periodic evaluation so far and its actors (see :meth:`track_best`)
         self.best: dict | None = None
+        #: how often the ``revert_margin`` gate restored the best actors (see :meth:`gate`)
+        self.reverts = 0
         if logger is None and self.output_dir is not None:
             logger = make_logger(recipe, self.output_dir)
         self.logger = logger
@@ -303,9 +305,12 @@ class MADDPGTrainer:
                 self.iterations += 1
                 last = self._iteration_metrics(losses, t1 - t0, t2 - t1)
                 if tcfg.eval_every and self.iterations % tcfg.eval_every == 0:
-                    result = self.evaluate()
-                    self.track_best(result)
+                    result = self.evaluate(seed=tcfg.eval_seed)
+                    reverted = self.gate(result)
                     last.update(result.flat("eval/"))
+                    if tcfg.revert_margin is not None:
+                        last["eval/reverted"] = float(reverted)
+                        last["eval/reverts"] = float(self.reverts)
                 self._log(last)
                 if bar is not None:
                     bar.update(min(self.frames, target) - bar.n)
@@ -389,7 +394,36 @@ class MADDPGTrainer:
             "reward": score[1],
             "frames": self.frames,
             "actors": {g: {k: v.detach().clone() for k, v in a.state_dict().items()} for g, a in self.learner.actors.items()},
+            "actor_state": self.learner.actor_state(),
         }
+        return True
+
+    def gate(self, result: EvalResult) -> bool:
+        """:meth:`track_best`, then the ``train.revert_margin`` gate: restore the best actors when
+        ``result`` is more than the margin below the best success rate.
+
+        The periodic evaluations of :meth:`train` call this. Restored are the actors, their
+        target copies and the actor optimizer's state (:meth:`MADDPGLearner.actor_state`);
+        the critics and the replay buffer keep everything learned since. Without a margin
+        (the paper's loop) it only tracks the best policy.
+
+        Args:
+            result: an evaluation of the current policy.
+
+        Returns:
+            Whether the actors were restored.
+
+        Examples:
+            >>> # reverted = trainer.gate(trainer.evaluate(seed=recipe.train.eval_seed))
+        """
+        self.track_best(result)
+        margin = self.recipe.train.revert_margin
+        if margin is None or self.best is None or "actor_state" not in self.best:
+            return False
+        if float(result.success_rate.mean) >= self.best["success_rate"] - margin:
+            return False
+        self.learner.load_actor_state(self.best["actor_state"])
+        self.reverts += 1
         return True
 
     def best_policy(self):
@@ -415,7 +449,8 @@ class MADDPGTrainer:
             "version": _CHECKPOINT_VERSION,
             "recipe": self.recipe.to_dict(),
             "learner": self.learner.full_state_dict(),
-            "counters": {"frames": self.frames, "iterations": self.iterations, "episodes": self.episodes},
+            "counters": {"frames": self.frames, "iterations": self.iterations, "episodes": self.episodes,
+                         "reverts": self.reverts},
             "recent_episodes": [list(x) for x in self._recent],
             "rng": get_rng_state(),
             "buffer_rng": self._buffer_rng.get_state(),
@@ -471,6 +506,7 @@ class MADDPGTrainer:
         self.frames = int(state["counters"]["frames"])
         self.iterations = int(state["counters"]["iterations"])
         self.episodes = int(state["counters"]["episodes"])
+        self.reverts = int(state["counters"].get("reverts", 0))
         self._recent.clear()
         self._recent.extend(tuple(x) for x in state["recent_episodes"])
         set_rng_state(state["rng"])
