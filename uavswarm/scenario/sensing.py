@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["pairwise_distance", "update_red_knowledge", "blue_alert"]
+__all__ = ["pairwise_distance", "vector_length", "update_red_knowledge", "blue_alert"]
 
 
 def pairwise_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -24,6 +24,21 @@ def pairwise_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     # cdist's direct kernel avoids broadcasting over the tiny trailing (x, y) dimension, which
     # is several times slower on CPU; no matrix-multiply shortcut, so distances stay exact.
     return torch.cdist(a, b, compute_mode="donot_use_mm_for_euclid_dist")
+
+
+def vector_length(v: torch.Tensor) -> torch.Tensor:
+    """Length of the 2-d vectors ``v (..., 2)`` → ``(...)``, as ``sqrt(x² + y²)``.
+
+    Elementwise on the two components: a reduction over a trailing dimension of 2 (``norm``,
+    ``pow(2).sum(-1)``) is three times slower on CPU; the result equals ``pow(2).sum(-1).sqrt()``
+    bitwise.
+
+    Examples:
+        >>> vector_length(torch.tensor([[3.0, 4.0], [0.0, -2.0]])).tolist()
+        [5.0, 2.0]
+    """
+    x, y = v.unbind(-1)
+    return (x * x).add_(y * y).sqrt_()
 
 
 def update_red_knowledge(

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import torch
 
+from uavswarm.scenario.sensing import vector_length
+
 __all__ = ["red_fire", "launch_sam_missiles", "advance_sam_missiles"]
 
 
@@ -94,7 +96,7 @@ def red_fire(
         1,
     )
     aim = targets.gather(1, choice.unsqueeze(-1).expand(*choice.shape, 2))  # (B, A, 2)
-    dist = (aim - attack_pos).pow(2).sum(-1).sqrt()  # (B, A)
+    dist = vector_length(aim - attack_pos)  # (B, A)
     valid = target_alive.gather(1, choice) & attack_alive & (dist <= shoot_range) & (reload <= 0)
     at_fire_unit = (choice >= 1) & (choice <= n_fu)
     fu_index = (choice - 1).clamp(0, n_fu - 1)
@@ -217,7 +219,7 @@ def advance_sam_missiles(
         in_cover = fu_uav_dist.gather(2, missile_target) <= radar_range  # (B, F, S)
     guided = missile_active & ~radar_destroyed.unsqueeze(-1) & target_alive & in_cover
     to_target = target_pos - missile_pos  # (B, F, S, 2)
-    dist = torch.linalg.vector_norm(to_target, dim=-1)
+    dist = vector_length(to_target)
     impact = guided & (dist <= step_length)
     # fraction of the way to the target flown this step: all of it on impact, none unguided
     frac = torch.where(impact, 1.0, step_length / dist.clamp_min(1e-6)) * guided
