@@ -181,6 +181,20 @@ def test_auto_reset_merge_equals_torchrl_merge(tamper):
         assert sum(s is not None for s in skipped) >= 5
 
 
+def test_partial_reset_leaving_out_a_done_battle_keeps_its_flags():
+    """A reset whose "_reset" leaves out a battle that is done: TorchRL's merge keeps that row of
+    the input, done flags included, and so does the env's shortcut (it must not apply there)."""
+    env = SwarmEnv("train-1", num_envs=4, seed=0, max_steps=3)
+    td = env.reset()
+    for _ in range(3):
+        td = env.step(env.rand_action(td))["next"]
+    assert td["done"].all()  # every battle truncated
+    td.set("_reset", torch.tensor([[True], [False], [True], [False]]))
+    out = env.reset(td)
+    assert out["done"].squeeze(-1).tolist() == [False, True, False, True]
+    assert out["attack", "done"][:, 0, 0].tolist() == [False, True, False, True]
+
+
 def test_rand_action_is_uniform_over_the_action_spec():
     """rand_action draws uniform actions in [-1, 1) of the spec's shapes from torch's global
     generator: in the spec, mean ≈ 0 and variance ≈ 1/3, reproducible under manual_seed, and

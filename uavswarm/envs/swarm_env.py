@@ -352,8 +352,9 @@ class SwarmEnv(EnvBase):
         obs, gstate = (t.clone() for t in last)
         obs[mask], gstate[mask] = observe_and_state(fresh, self.const)
         out = self._output(state, false, false, obs, gstate)
-        # every row of a battle not reset equals the last output's: flags false (it was not
-        # done), episode statistics and return of the unchanged state, observations copied
+        # every row of a battle not reset equals the last output's (episode statistics and
+        # return of the unchanged state, observations copied), flags aside: false here, as in
+        # the input unless a done battle was left out of the reset (_reset_proc_data checks)
         self._kept_leaves = kept
         return out
 
@@ -370,11 +371,14 @@ class SwarmEnv(EnvBase):
         """
         kept, self._kept_leaves = self._kept_leaves, None
         extra = None if tensordict is None or kept is None else self._extra_keys(tensordict, kept, tensordict_reset)
+        if extra is not None:
+            keep = ~tensordict.get("_reset").reshape(self.num_envs)
+            if bool((tensordict.get("done").reshape(self.num_envs) & keep).any()):
+                extra = None  # a done battle left out of the reset keeps its flags: the general merge
         if extra is None:
             return super()._reset_proc_data(tensordict, tensordict_reset)
         self._complete_done(self.full_done_spec, tensordict_reset)
         self._reset_check_done(tensordict, tensordict_reset)
-        keep = ~tensordict.get("_reset").reshape(self.num_envs)
         for key in self.reset_keys:
             tensordict.pop(key, None)
         for key in extra:  # zero-padded reset rows, as the where merge gives them

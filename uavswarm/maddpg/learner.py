@@ -13,7 +13,6 @@ collector (:attr:`exploration_policy`) and by evaluation (:attr:`policy`). The l
 from __future__ import annotations
 
 import copy
-
 from typing import Mapping
 
 import torch
