@@ -267,53 +267,80 @@ def test_revert_margin_is_validated():
     assert r.train.revert_margin is None  # off by default: the paper's loop
 
 
-def test_gate_restores_the_best_actor_side_and_keeps_the_critics(tmp_path):
-    """Within the margin the current actors are kept; more than the margin below the best, the
-    actors, target actors and actor optimizer state become exactly those of the best evaluation,
-    while the critics keep their later training; the gate's record survives a checkpoint."""
+def _actor_side(trainer):
+    """The learner's actor, target-actor and actor-optimizer tensors, copied."""
+    sd = trainer.learner.state_dict()
+    mods = {k: v.clone() for k, v in sd.items() if k.startswith("actors.") or ".target_actor_network_params." in k}
+    return mods, trainer.learner.actor_optimizer.state_dict()["state"][0]["exp_avg"].clone()
+
+
+def _acting_equals(trainer, actor_modules):
+    acting = trainer._acting.state_dict()
+    return all(torch.equal(v, actor_modules["actors." + k]) for k, v in acting.items())
+
+
+def test_gate_accepts_within_the_margin_and_restores_the_incumbent_below_it(tmp_path):
+    """The collector and `policy` act with the incumbent; a candidate within the margin of the
+    best success rate becomes the incumbent, one further below is restored to it exactly
+    (actors, target actors, actor optimizer state) while the critics keep their later training;
+    the incumbent and the acting actors survive a checkpoint."""
     trainer = MADDPGTrainer(_gated_recipe(), output_dir=tmp_path, env_fn=env_fn)
+    assert trainer.collector.policy is trainer.exploration_policy
+    acting_params = {id(p) for p in trainer._acting.parameters()}
+    assert acting_params <= {id(p) for p in trainer.exploration_policy.parameters()}
+    assert not acting_params & {id(p) for p in trainer.learner.actors.parameters()}
     trainer.train(frames=64, progress=False)
-    assert not trainer.gate(_result(50.0))  # becomes the best
-    best = {k: v.clone() for k, v in trainer.learner.state_dict().items()}
-    best_opt = trainer.learner.actor_optimizer.state_dict()["state"][0]["exp_avg"].clone()
+    assert not _acting_equals(trainer, _actor_side(trainer)[0])  # the candidate trained, the acting copy did not
+    assert not trainer.gate(_result(50.0))  # the first evaluation: accepted, and the best
+    first, _ = _actor_side(trainer)
+    assert _acting_equals(trainer, first)
+    trainer.train(frames=64, progress=False)
+    assert _acting_equals(trainer, first)  # between gates the incumbent acts unchanged
+    assert not trainer.gate(_result(41.0))  # 9 points below the best: accepted
+    incumbent, incumbent_opt = _actor_side(trainer)
+    assert _acting_equals(trainer, incumbent) and not _acting_equals(trainer, first)
+    critics_before = {k: v.clone() for k, v in trainer.learner.state_dict().items() if k.startswith("critics.")}
     trainer.train(frames=64, progress=False)
     moved = trainer.learner.state_dict()
-    actor_keys = [k for k in best if k.startswith("actors.") or ".target_actor_network_params." in k]
-    critic_keys = [k for k in best if k.startswith("critics.")]
-    assert actor_keys and critic_keys
-    assert all(not torch.equal(best[k], moved[k]) for k in critic_keys if k.endswith("weight"))
-    assert any(not torch.equal(best[k], moved[k]) for k in actor_keys)
-    assert not trainer.gate(_result(41.0))  # 9 points below: kept
-    assert trainer.reverts == 0 and any(not torch.equal(best[k], trainer.learner.state_dict()[k]) for k in actor_keys)
-    assert trainer.gate(_result(39.0))  # 11 points below: restored
-    now = trainer.learner.state_dict()
-    for k in actor_keys:
-        assert torch.equal(now[k], best[k]), k
-    for k in critic_keys:
-        assert torch.equal(now[k], moved[k]), k
-    assert torch.equal(trainer.learner.actor_optimizer.state_dict()["state"][0]["exp_avg"], best_opt)
-    # the acting policies are built on the same actor modules: they act as the best one again
+    assert all(not torch.equal(critics_before[k], moved[k]) for k in critics_before if k.endswith("weight"))
+    assert trainer.gate(_result(39.0))  # 11 points below: rejected, restored to the incumbent
+    now, now_opt = _actor_side(trainer)
+    for k, v in incumbent.items():
+        assert torch.equal(now[k], v), k
+    for k in critics_before:
+        assert torch.equal(trainer.learner.state_dict()[k], moved[k]), k
+    assert torch.equal(now_opt, incumbent_opt)
+    assert _acting_equals(trainer, incumbent) and trainer.reverts == 1
+    assert trainer.best["success_rate"] == 50.0
     obs = trainer.env.reset()
     torch.testing.assert_close(trainer.policy(obs.clone())["attack", "action"],
-                               trainer.best_policy()(obs.clone())["attack", "action"])
+                               trainer.learner.policy(obs.clone())["attack", "action"])
     trainer.train(frames=32, progress=False)
     trainer.save_checkpoint()
     resumed = MADDPGTrainer(_gated_recipe(), output_dir=tmp_path, env_fn=env_fn, resume=True)
-    assert resumed.reverts == 1
+    assert resumed.reverts == 1 and _acting_equals(resumed, incumbent)
     assert resumed.gate(_result(0.0))
-    for k in actor_keys:
-        assert torch.equal(resumed.learner.state_dict()[k], best[k]), k
+    for k, v in incumbent.items():
+        assert torch.equal(resumed.learner.state_dict()[k], v), k
 
 
 def test_train_gates_every_periodic_evaluation_on_its_own_seed(tmp_path):
-    """train() evaluates every eval_every iterations on train.eval_seed and gates on the result."""
+    """train() evaluates the candidate every eval_every iterations on train.eval_seed and gates on the result."""
     trainer = MADDPGTrainer(_gated_recipe(margin=0.0, eval_every=1), output_dir=tmp_path, env_fn=env_fn)
     seeds, successes = [], iter([0.0, 50.0, 25.0, 60.0, 10.0, 10.0])
-    trainer.evaluate = lambda scenario=None, *, num_battles=None, seed=None: (seeds.append(seed), _result(next(successes)))[1]
+    evaluated = []
+
+    def fake_evaluate(scenario=None, *, num_battles=None, seed=None, policy=None):
+        seeds.append(seed)
+        evaluated.append(policy)
+        return _result(next(successes))
+
+    trainer.evaluate = fake_evaluate
     for _ in range(6):  # one iteration each
         trainer.train(frames=32, progress=False)
     assert seeds == [77] * 6 and trainer.iterations == 6
-    assert trainer.reverts == 3  # 25 < 50, and 10, 10 < 60
+    assert all(p is trainer.learner.policy for p in evaluated)  # the gate scores the candidate
+    assert trainer.reverts == 3  # 25 < 50, and 10, 10 < 60: rejected; 0, 50, 60 accepted
     assert trainer.best["success_rate"] == 60.0
     rows = list(csv.reader(open(next((tmp_path).rglob("reverts.csv")))))
     assert [float(r[-1]) for r in rows][-1] == 3.0

@@ -295,12 +295,13 @@ class TrainConfig(Config):
             final Table 4 evaluation. Give it another seed when the periodic evaluations select
             a policy (``revert_margin``, :meth:`MADDPGTrainer.track_best`), so that the final
             figure is not measured on the battles the selection was made on.
-        revert_margin: policy gate, not in the paper (off with ``None``): at each periodic
-            evaluation whose success rate is more than this many percentage points below the
-            best one so far, the actors, their target copies and the actors' optimizer state
-            are restored to those of the best evaluation; the critics keep what they learned.
-            The acting policy then stays near the best one found while training continues from
-            it (as AlphaGo Zero's evaluator keeps the best player). Needs ``eval_every > 0``.
+        revert_margin: policy gate, not in the paper (off with ``None``). The collector and the
+            trainer's ``policy`` act with an incumbent copy of the actors; each periodic
+            evaluation scores the trained candidate. Within this many percentage points of
+            the best success rate so far it becomes the incumbent; further below, it is
+            restored to the incumbent (actors, their target copies and the actors' optimizer
+            state; the critics keep what they learned). As AlphaGo Zero's evaluator keeps the
+            best player generating the data (``MADDPGTrainer.gate``). Needs ``eval_every > 0``.
         checkpoint_every: save a checkpoint every this many iterations; 0 disables.
         keep_checkpoints: how many complete checkpoints to keep.
         progress_bar: show a tqdm bar.

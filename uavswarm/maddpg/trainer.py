@@ -33,6 +33,7 @@ from typing import Any, Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 
@@ -165,9 +166,20 @@ class MADDPGTrainer:
         self.replay_buffer = make_replay_buffer(
             recipe.replay, batch_size=recipe.maddpg.minibatch_size, device=self.device, generator=self._buffer_rng
         )
+        # With the policy gate (train.revert_margin) the collector and `policy` act with a copy
+        # of the actors that only a gate evaluation updates (the incumbent, see `gate`); the
+        # learner's own actors are the candidate the gradient steps train.
+        self._acting = None
+        if tcfg.revert_margin is not None:
+            self._acting = copy.deepcopy(self.learner.actors)
+            acting_policy = TensorDictSequential(*self._acting.values())
+            noise_steps = list(self.learner.exploration_policy.module)[1:]  # shared noise state
+            self._acting_policies = (acting_policy, TensorDictSequential(acting_policy, *noise_steps))
+        #: the actor state (:meth:`MADDPGLearner.actor_state`) the gate last accepted
+        self.incumbent: dict | None = None
         self.collector = Collector(
             self.env,
-            self.learner.exploration_policy,
+            self.exploration_policy,
             frames_per_batch=tcfg.frames_per_batch,
             total_frames=-1,
             device=self.device,
@@ -205,13 +217,18 @@ class MADDPGTrainer:
 
     @property
     def policy(self):
-        """The deterministic joint policy (writes both groups' actions; no exploration)."""
-        return self.learner.policy
+        """The deterministic joint policy (writes both groups' actions; no exploration).
+
+        With the policy gate (``train.revert_margin``) it is the incumbent, the policy the
+        last gate evaluation accepted, not the candidate being trained
+        (``trainer.learner.policy``).
+        """
+        return self.learner.policy if self._acting is None else self._acting_policies[0]
 
     @property
     def exploration_policy(self):
-        """The OU-noisy joint policy the collector runs."""
-        return self.learner.exploration_policy
+        """The OU-noisy joint policy the collector runs (on :attr:`policy`'s actors)."""
+        return self.learner.exploration_policy if self._acting is None else self._acting_policies[1]
 
     def collect(self, n_frames: int | None = None) -> TensorDictBase:
         """Collect at least ``n_frames`` transitions with the exploration policy into the buffer.
@@ -305,7 +322,8 @@ class MADDPGTrainer:
                 self.iterations += 1
                 last = self._iteration_metrics(losses, t1 - t0, t2 - t1)
                 if tcfg.eval_every and self.iterations % tcfg.eval_every == 0:
-                    result = self.evaluate(seed=tcfg.eval_seed)
+                    # the candidate: the learner's own actors (the same as `policy` without a gate)
+                    result = self.evaluate(seed=tcfg.eval_seed, policy=self.learner.policy)
                     reverted = self.gate(result)
                     last.update(result.flat("eval/"))
                     if tcfg.revert_margin is not None:
@@ -355,7 +373,8 @@ class MADDPGTrainer:
             if key != "frames":
                 self.logger.log_scalar(key, value, step=self.frames)
 
-    def evaluate(self, scenario=None, *, num_battles: int | None = None, seed: int | None = None) -> EvalResult:
+    def evaluate(self, scenario=None, *, num_battles: int | None = None, seed: int | None = None,
+                 policy=None) -> EvalResult:
         """Table 4 metrics of the current deterministic policy.
 
         Args:
@@ -363,15 +382,17 @@ class MADDPGTrainer:
                 a name or ``ScenarioConfig`` evaluates on that scenario's ``SwarmEnv``.
             num_battles: default ``recipe.train.eval_battles``.
             seed: default ``recipe.eval.seed``.
+            policy: default :attr:`policy`.
         """
         n = num_battles or self.recipe.train.eval_battles
         seed = self.recipe.eval.seed if seed is None else seed
+        policy = self.policy if policy is None else policy
         if scenario is not None:
-            return evaluate(self.policy, scenario, num_battles=n, seed=seed, device=self.device,
+            return evaluate(policy, scenario, num_battles=n, seed=seed, device=self.device,
                             num_envs=min(n, 256))
         if self._eval_env is None or self._eval_env.batch_size[0] != min(n, 256):
             self._eval_env = self._env_fn(min(n, 256), seed)
-        return evaluate(self.policy, env=self._eval_env, num_battles=n, seed=seed)
+        return evaluate(policy, env=self._eval_env, num_battles=n, seed=seed)
 
     # ------------------------------------------------------------------ best policy
     def track_best(self, result: EvalResult) -> bool:
@@ -394,35 +415,39 @@ class MADDPGTrainer:
             "reward": score[1],
             "frames": self.frames,
             "actors": {g: {k: v.detach().clone() for k, v in a.state_dict().items()} for g, a in self.learner.actors.items()},
-            "actor_state": self.learner.actor_state(),
         }
         return True
 
     def gate(self, result: EvalResult) -> bool:
-        """:meth:`track_best`, then the ``train.revert_margin`` gate: restore the best actors when
-        ``result`` is more than the margin below the best success rate.
+        """:meth:`track_best`, then the ``train.revert_margin`` gate on the candidate.
 
-        The periodic evaluations of :meth:`train` call this. Restored are the actors, their
-        target copies and the actor optimizer's state (:meth:`MADDPGLearner.actor_state`);
-        the critics and the replay buffer keep everything learned since. Without a margin
-        (the paper's loop) it only tracks the best policy.
+        ``result`` evaluates the candidate (the learner's actors). Within ``revert_margin``
+        percentage points of the best success rate so far (or above it) the candidate is
+        accepted: it becomes the incumbent, which :attr:`policy` and the collector act with
+        until the next accepted one. Further below, it is rejected and restored to the
+        incumbent: the actors, their target copies and the actor optimizer's state
+        (:meth:`MADDPGLearner.actor_state`); the critics and the replay keep everything
+        learned since. The periodic evaluations of :meth:`train` call this. Without a
+        margin (the paper's loop) it only tracks the best policy.
 
         Args:
-            result: an evaluation of the current policy.
+            result: an evaluation of the candidate, ``trainer.learner.policy``.
 
         Returns:
-            Whether the actors were restored.
+            Whether the candidate was rejected (and restored).
 
         Examples:
-            >>> # reverted = trainer.gate(trainer.evaluate(seed=recipe.train.eval_seed))
+            >>> # rejected = trainer.gate(trainer.evaluate(seed=recipe.train.eval_seed, policy=trainer.learner.policy))
         """
         self.track_best(result)
+        if self._acting is None:
+            return False
         margin = self.recipe.train.revert_margin
-        if margin is None or self.best is None or "actor_state" not in self.best:
+        if self.incumbent is None or float(result.success_rate.mean) >= self.best["success_rate"] - margin:
+            self.incumbent = self.learner.actor_state()
+            self._acting.load_state_dict(self.learner.actors.state_dict())
             return False
-        if float(result.success_rate.mean) >= self.best["success_rate"] - margin:
-            return False
-        self.learner.load_actor_state(self.best["actor_state"])
+        self.learner.load_actor_state(self.incumbent)
         self.reverts += 1
         return True
 
@@ -458,6 +483,8 @@ class MADDPGTrainer:
             "carrier": tensordict_to_plain(self.collector._carrier),
             "env": _env_state(self.env),
             "best": self.best,
+            "incumbent": self.incumbent,
+            "acting": None if self._acting is None else {k: v.detach().clone() for k, v in self._acting.state_dict().items()},
         }
 
     def save_checkpoint(self, path: str | Path | None = None) -> Path:
@@ -519,6 +546,9 @@ class MADDPGTrainer:
             self.collector.reset()  # battles in flight cannot be restored: start new ones
         self._collector_iter = None
         self.best = state.get("best")
+        self.incumbent = state.get("incumbent")
+        if self._acting is not None and state.get("acting") is not None:
+            self._acting.load_state_dict(state["acting"])
 
 
 # ---------------------------------------------------------------------------- env state
