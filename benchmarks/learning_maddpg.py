@@ -12,6 +12,11 @@ success rate, team episode reward, ruin number; then the best of those evaluated
 (``MADDPGTrainer.track_best``) re-evaluated on a fresh seed, since a policy that has won may
 be lost again by later updates.
 
+A recipe with the policy gate (``train.revert_margin``) keeps its own periodic evaluations of
+the candidate (their time counts as training time; they need a ``train.eval_seed`` other than
+this benchmark's); the table then evaluates ``trainer.policy``, the incumbent the trainer acts
+with, and the best policy is the one the gate's evaluations selected.
+
 ``--env KEY=VALUE`` (repeatable) changes the battle for training and evaluation alike, e.g. the
 threat-free "sanity" layout of ``docs/maddpg.md`` (command post 110 km ahead, fire units out of
 the way), on which a learner must at least learn to fly there and fire. Values are JSON
