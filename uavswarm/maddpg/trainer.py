@@ -170,13 +170,15 @@ class MADDPGTrainer:
         # of the actors that only a gate evaluation updates (the incumbent, see `gate`); the
         # learner's own actors are the candidate the gradient steps train.
         self._acting = None
+        #: the actor state (:meth:`MADDPGLearner.actor_state`) the gate last accepted, whose
+        #: actors `_acting` holds (at first the initial actors); ``None`` without a gate
+        self.incumbent: dict | None = None
         if tcfg.revert_margin is not None:
             self._acting = copy.deepcopy(self.learner.actors)
+            self.incumbent = self.learner.actor_state()
             acting_policy = TensorDictSequential(*self._acting.values())
             noise_steps = list(self.learner.exploration_policy.module)[1:]  # shared noise state
             self._acting_policies = (acting_policy, TensorDictSequential(acting_policy, *noise_steps))
-        #: the actor state (:meth:`MADDPGLearner.actor_state`) the gate last accepted
-        self.incumbent: dict | None = None
         self.collector = Collector(
             self.env,
             self.exploration_policy,
@@ -193,7 +195,7 @@ class MADDPGTrainer:
         self._eval_env = None
         #: the best periodic evaluation so far and its actors (see :meth:`track_best`)
         self.best: dict | None = None
-        #: how often the ``revert_margin`` gate restored the best actors (see :meth:`gate`)
+        #: how often the ``revert_margin`` gate restored the candidate to the incumbent (see :meth:`gate`)
         self.reverts = 0
         if logger is None and self.output_dir is not None:
             logger = make_logger(recipe, self.output_dir)
@@ -443,13 +445,18 @@ class MADDPGTrainer:
         if self._acting is None:
             return False
         margin = self.recipe.train.revert_margin
-        if self.incumbent is None or float(result.success_rate.mean) >= self.best["success_rate"] - margin:
-            self.incumbent = self.learner.actor_state()
-            self._acting.load_state_dict(self.learner.actors.state_dict())
+        if float(result.success_rate.mean) >= self.best["success_rate"] - margin:
+            self._set_incumbent(self.learner.actor_state())
             return False
         self.learner.load_actor_state(self.incumbent)
         self.reverts += 1
         return True
+
+    def _set_incumbent(self, state: dict) -> None:
+        """Make ``state`` (an :meth:`MADDPGLearner.actor_state`) the incumbent the trainer acts with."""
+        self.incumbent = state
+        prefix = "actors."
+        self._acting.load_state_dict({k[len(prefix):]: v for k, v in state["modules"].items() if k.startswith(prefix)})
 
     def best_policy(self):
         """A noise-free copy of the policy with the actors of the best evaluation (see :meth:`track_best`).
@@ -484,7 +491,6 @@ class MADDPGTrainer:
             "env": _env_state(self.env),
             "best": self.best,
             "incumbent": self.incumbent,
-            "acting": None if self._acting is None else {k: v.detach().clone() for k, v in self._acting.state_dict().items()},
         }
 
     def save_checkpoint(self, path: str | Path | None = None) -> Path:
@@ -546,9 +552,8 @@ class MADDPGTrainer:
             self.collector.reset()  # battles in flight cannot be restored: start new ones
         self._collector_iter = None
         self.best = state.get("best")
-        self.incumbent = state.get("incumbent")
-        if self._acting is not None and state.get("acting") is not None:
-            self._acting.load_state_dict(state["acting"])
+        if self._acting is not None:
+            self._set_incumbent(state["incumbent"])
 
 
 # ---------------------------------------------------------------------------- env state
