@@ -66,13 +66,13 @@ def test_ego_greedy_recipe_is_the_ego_recipe_plus_greedy_envs():
     assert greedy.replace(name=ego.name, description=ego.description, exploration=ego.exploration) == ego
 
 
-def test_ego_gated_recipe_is_the_ego_greedy_recipe_plus_its_four_options():
+def test_ego_gated_recipe_is_the_ego_greedy_recipe_plus_its_five_options():
     greedy = load_recipe(RECIPES / "maddpg_rper_forget_ego_greedy.toml")
     gated = load_recipe(RECIPES / "maddpg_rper_forget_ego_gated.toml")
     assert gated.network == greedy.network.replace(num_critics=2)
     assert gated.replay == greedy.replay.replace(rtd_beta=1.0)
     assert gated.maddpg == greedy.maddpg.replace(n_step=16)
-    assert gated.train == greedy.train.replace(eval_every=2, eval_seed=2026, revert_margin=15.0)
+    assert gated.train == greedy.train.replace(eval_every=2, eval_seed=2026, revert_margin=15.0, gate_actor_lr=3e-6)
     assert gated.train.eval_seed != gated.eval.seed  # the gate does not select on the final battles
     for table in ("exploration", "logger", "eval"):
         assert getattr(gated, table) == getattr(greedy, table), table

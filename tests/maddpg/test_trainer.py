@@ -344,3 +344,45 @@ def test_train_gates_every_periodic_evaluation_on_its_own_seed(tmp_path):
     assert trainer.best["success_rate"] == 60.0
     rows = list(csv.reader(open(next((tmp_path).rglob("reverts.csv")))))
     assert [float(r[-1]) for r in rows][-1] == 3.0
+
+
+def test_gate_actor_lr_is_validated():
+    from uavswarm.config import ConfigError
+
+    r = small_recipe()
+    with pytest.raises(ConfigError, match="gate_actor_lr=1e-05 needs revert_margin"):
+        r.train.replace(gate_actor_lr=1e-5)
+    with pytest.raises(ConfigError, match="gate_actor_lr=0.0 is out of range"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_actor_lr=0.0)
+    assert r.train.gate_actor_lr is None
+
+
+def test_gate_actor_lr_takes_over_from_the_first_rejection_and_survives_restores_and_resume(tmp_path):
+    """The actors keep maddpg.actor_lr while the gate accepts; from the first rejection on they
+    step with train.gate_actor_lr, also after later restores (whose optimizer state was saved
+    with the old rate) and after a resume; the step size really is the new one."""
+    r = _gated_recipe()
+    recipe = r.replace(train=r.train.replace(gate_actor_lr=1e-6))
+    trainer = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn)
+    lr = lambda t: [g["lr"] for g in t.learner.actor_optimizer.param_groups]  # noqa: E731
+    base = recipe.maddpg.actor_lr
+    trainer.train(frames=64, progress=False)
+    assert not trainer.gate(_result(50.0)) and lr(trainer) == [base] * len(lr(trainer))
+    trainer.train(frames=64, progress=False)
+    assert not trainer.gate(_result(45.0)) and set(lr(trainer)) == {base}  # accepted: unchanged
+    trainer.train(frames=64, progress=False)
+    assert trainer.gate(_result(10.0)) and set(lr(trainer)) == {1e-6}  # rejected: restored at the small rate
+    trainer.train(frames=64, progress=False)
+    assert not trainer.gate(_result(48.0)) and set(lr(trainer)) == {1e-6}  # and it stays after an accept
+    trainer.train(frames=64, progress=False)
+    assert trainer.gate(_result(0.0)) and set(lr(trainer)) == {1e-6}
+    # an actor step now moves each parameter by at most ~lr (Adam), far less than the base rate would
+    before = {k: v.clone() for k, v in trainer.learner.actors.state_dict().items()}
+    trainer.train_step()
+    moved = max((v - before[k]).abs().max().item() for k, v in trainer.learner.actors.state_dict().items())
+    assert 0 < moved < 20 * 1e-6
+    trainer.save_checkpoint()
+    resumed = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn, resume=True)
+    assert set(lr(resumed)) == {1e-6}
+    fresh = MADDPGTrainer(recipe, output_dir=tmp_path / "other", env_fn=env_fn)
+    assert set(lr(fresh)) == {base}  # no rejection yet

@@ -302,6 +302,11 @@ class TrainConfig(Config):
             restored to the incumbent (actors, their target copies and the actors' optimizer
             state; the critics keep what they learned). As AlphaGo Zero's evaluator keeps the
             best player generating the data (``MADDPGTrainer.gate``). Needs ``eval_every > 0``.
+        gate_actor_lr: not in the paper (off with ``None``): the actors' learning rate from the
+            gate's first rejection on, i.e. once an incumbent is good enough that the gate
+            binds. Small steps around a winning incumbent keep candidates near it, so the gate
+            can accept better ones instead of rejecting every candidate (``docs/maddpg.md``,
+            "Holding winning play"). Needs ``revert_margin``.
         checkpoint_every: save a checkpoint every this many iterations; 0 disables.
         keep_checkpoints: how many complete checkpoints to keep.
         progress_bar: show a tqdm bar.
@@ -319,6 +324,7 @@ class TrainConfig(Config):
     eval_battles: int = 64
     eval_seed: int | None = None
     revert_margin: float | None = None
+    gate_actor_lr: float | None = None
     checkpoint_every: int = 100
     keep_checkpoints: int = 2
     progress_bar: bool = True
@@ -340,6 +346,10 @@ class TrainConfig(Config):
             check_range("revert_margin", self.revert_margin, 0.0, 100.0)
             if not self.eval_every:
                 raise ConfigError(f"revert_margin={self.revert_margin} needs eval_every > 0 (the evaluations it gates on)")
+        if self.gate_actor_lr is not None:
+            check_range("gate_actor_lr", self.gate_actor_lr, 0.0, 1.0, low_open=True)
+            if self.revert_margin is None:
+                raise ConfigError(f"gate_actor_lr={self.gate_actor_lr} needs revert_margin (the gate whose rejections switch it on)")
         check_range("checkpoint_every", self.checkpoint_every, 0)
         check_range("keep_checkpoints", self.keep_checkpoints, 1)
         check_device("device", self.device)

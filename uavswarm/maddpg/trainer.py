@@ -331,6 +331,7 @@ class MADDPGTrainer:
                     if tcfg.revert_margin is not None:
                         last["eval/reverted"] = float(reverted)
                         last["eval/reverts"] = float(self.reverts)
+                        last["eval/actor_lr"] = float(self.learner.actor_optimizer.param_groups[0]["lr"])
                 self._log(last)
                 if bar is not None:
                     bar.update(min(self.frames, target) - bar.n)
@@ -429,8 +430,9 @@ class MADDPGTrainer:
         until the next accepted one. Further below, it is rejected and restored to the
         incumbent: the actors, their target copies and the actor optimizer's state
         (:meth:`MADDPGLearner.actor_state`); the critics and the replay keep everything
-        learned since. The periodic evaluations of :meth:`train` call this. Without a
-        margin (the paper's loop) it only tracks the best policy.
+        learned since. From the first rejection on, the actors step with
+        ``train.gate_actor_lr`` when it is set. The periodic evaluations of :meth:`train`
+        call this. Without a margin (the paper's loop) it only tracks the best policy.
 
         Args:
             result: an evaluation of the candidate, ``trainer.learner.policy``.
@@ -450,7 +452,19 @@ class MADDPGTrainer:
             return False
         self.learner.load_actor_state(self.incumbent)
         self.reverts += 1
+        self._apply_gate_actor_lr()
         return True
+
+    def _apply_gate_actor_lr(self) -> None:
+        """From the gate's first rejection on, step the actors with ``train.gate_actor_lr``.
+
+        Called after every restore, since the restored optimizer state carries the learning
+        rate it was saved with.
+        """
+        lr = self.recipe.train.gate_actor_lr
+        if lr is not None and self.reverts > 0:
+            for group in self.learner.actor_optimizer.param_groups:
+                group["lr"] = lr
 
     def _set_incumbent(self, state: dict) -> None:
         """Make ``state`` (an :meth:`MADDPGLearner.actor_state`) the incumbent the trainer acts with."""
@@ -554,6 +568,7 @@ class MADDPGTrainer:
         self.best = state.get("best")
         if self._acting is not None:
             self._set_incumbent(state["incumbent"])
+            self._apply_gate_actor_lr()
 
 
 # ---------------------------------------------------------------------------- env state

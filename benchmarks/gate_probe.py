@@ -1,0 +1,188 @@
+"""Gate probe: from one winning incumbent, how do the policy gate's settings and the actor step fare?
+
+The policy gate (``train.revert_margin``, ``docs/maddpg.md`` → "Holding winning play") holds a
+policy that wins, but with the Table 3 actor step it stops improving once it binds. This
+probe separates the two questions that matter there, on one shared starting point:
+
+1. It trains a gated recipe (default ``recipes/maddpg_rper_forget_ego_gated.toml``) until its
+   gate has accepted a candidate with at least ``--win`` % success, and checkpoints that
+   trainer (``--checkpoint``; an existing checkpoint there is reused, so variants can be
+   added later against the same start).
+2. ``--perturb``: adds Gaussian noise of each ``--sigmas`` std to the incumbent's parameters
+   (all actors, then only the detect actor, then only the attack actor; ``--draws`` draws
+   each) and evaluates the perturbed policies on the gate's own battles. This measures how
+   sharply the win rate depends on the parameters.
+3. Each ``--variant EVERY:LR`` restores the checkpoint, sets the actor learning rate to ``LR``
+   and the gate interval to ``EVERY`` iterations, trains for ``--minutes`` of wall clock
+   with the gate on, and reports the accepted candidates, the best gate score and the
+   incumbent's success on three fresh seeds (1, 2, 3; ``--battles`` battles each), which the
+   gate never selected on.
+
+Run (two seeds at a time fit the 2 cores)::
+
+    OMP_NUM_THREADS=1 python benchmarks/gate_probe.py --seed 1 --minutes 4 \
+        --variant 2:1e-4 --variant 1:1e-4 --variant 2:3e-6 --variant 1:1e-5
+    OMP_NUM_THREADS=1 python benchmarks/gate_probe.py --seed 1 --perturb --no-variants
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+import time
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictSequential
+
+from uavswarm.envs import SwarmEnv
+from uavswarm.maddpg.config import load_recipe
+from uavswarm.maddpg.evaluation import evaluate
+from uavswarm.maddpg.trainer import MADDPGTrainer
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def parse_variant(text: str) -> tuple[int, float]:
+    """``"EVERY:LR"`` as ``(eval_every, actor_lr)``.
+
+    Examples:
+        >>> parse_variant("2:3e-6")
+        (2, 3e-06)
+    """
+    every, sep, lr = text.partition(":")
+    try:
+        out = int(every), float(lr)
+    except ValueError:
+        out = None
+    if not sep or out is None or out[0] < 1 or out[1] <= 0:
+        raise argparse.ArgumentTypeError(f"--variant {text!r}: expected EVERY:LR with EVERY >= 1 and LR > 0")
+    return out
+
+
+def _trainer(recipe, scenario: str) -> MADDPGTrainer:
+    return MADDPGTrainer(recipe, env_fn=lambda n, seed: SwarmEnv(scenario, num_envs=n, seed=seed))
+
+
+def first_win(recipe, scenario: str, win: float, checkpoint: Path, max_minutes: float) -> None:
+    """Train until the gate's best score reaches ``win`` % and checkpoint that trainer."""
+    trainer = _trainer(recipe, scenario)
+    start = time.perf_counter()
+    while trainer.best is None or trainer.best["success_rate"] < win:
+        if time.perf_counter() - start > max_minutes * 60:
+            raise SystemExit(f"no gate evaluation reached {win} % within {max_minutes} minutes")
+        trainer.train(frames=recipe.train.frames_per_batch * recipe.train.eval_every, progress=False)
+    print(f"incumbent: {trainer.best['success_rate']:.1f} % on the gate's battles after {trainer.frames} frames "
+          f"({(time.perf_counter() - start) / 60:.1f} min)", flush=True)
+    trainer.save_checkpoint(checkpoint)
+
+
+def perturb(recipe, scenario: str, checkpoint: Path, sigmas: list[float], draws: int, battles: int) -> list[str]:
+    """Success of the incumbent with Gaussian parameter noise, per actor group and std."""
+    trainer = _trainer(recipe, scenario)
+    trainer.load_checkpoint(checkpoint)
+    env = SwarmEnv(scenario, num_envs=battles, seed=recipe.train.eval_seed)
+
+    def score(actors) -> float:
+        return float(evaluate(TensorDictSequential(*actors.values()), env=env, num_battles=battles,
+                              seed=recipe.train.eval_seed).success_rate.mean)
+
+    gen = torch.Generator().manual_seed(0)
+    lines = [f"incumbent, unperturbed: {score(trainer._acting):.1f} %",
+             "| perturbed | " + " | ".join(f"σ = {s:g}" for s in sigmas) + " |",
+             "|---|" + "---|" * len(sigmas)]
+    for which in ("all", *trainer.groups):
+        cells = []
+        for sigma in sigmas:
+            runs = []
+            for _ in range(draws):
+                actors = copy.deepcopy(trainer._acting)
+                with torch.no_grad():
+                    for group, module in actors.items():
+                        if which in ("all", group):
+                            for p in module.parameters():
+                                p.add_(torch.randn(p.shape, generator=gen) * sigma)
+                runs.append(score(actors))
+            cells.append(" / ".join(f"{r:.0f}" for r in runs))
+        lines.append(f"| {which} | " + " | ".join(cells) + " |")
+        print(lines[-1], flush=True)
+    return lines
+
+
+def run_variant(recipe, scenario: str, checkpoint: Path, every: int, lr: float, minutes: float,
+                battles: int) -> str:
+    """Gate every ``every`` iterations with actor lr ``lr`` for ``minutes``, from the checkpoint."""
+    recipe = recipe.replace(train=recipe.train.replace(eval_every=every, gate_actor_lr=None))
+    trainer = _trainer(recipe, scenario)
+    trainer.load_checkpoint(checkpoint)
+    # from here on the actors step at `lr`: now, and after every restore to the incumbent
+    for group in (*trainer.learner.actor_optimizer.param_groups, *trainer.incumbent["actor_optimizer"]["param_groups"]):
+        group["lr"] = lr
+    accepted = []
+    gate = trainer.gate
+
+    def counting_gate(result):
+        rejected = gate(result)
+        if not rejected:
+            accepted.append(f"{float(result.success_rate.mean):.0f}")
+        return rejected
+
+    trainer.gate = counting_gate
+    start, gates, frames0 = time.perf_counter(), 0, trainer.frames
+    while gates == 0 or time.perf_counter() - start < minutes * 60:  # at least one gate
+        trainer.train(frames=recipe.train.frames_per_batch * every, progress=False)
+        gates += 1
+    fresh = [float(evaluate(trainer.policy, scenario, num_battles=battles, seed=s).success_rate.mean)
+             for s in (1, 2, 3)]
+    line = (f"| {every} | {lr:g} | {gates} | {len(accepted)} ({' '.join(accepted[-8:]) or '-'}) | "
+            f"{trainer.best['success_rate']:.1f} | {sum(fresh) / 3:.1f} ({' / '.join(f'{x:.0f}' for x in fresh)}) | "
+            f"{trainer.frames - frames0} |")
+    print(line, flush=True)
+    return line
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--recipe", default=str(ROOT / "recipes" / "maddpg_rper_forget_ego_gated.toml"),
+                   help="a gated MADDPG recipe (train.revert_margin set)")
+    p.add_argument("--scenario", default="train-1", help="training and evaluation scenario (default train-1)")
+    p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    p.add_argument("--win", type=float, default=40.0, help="gate score %% that makes the starting incumbent (default 40)")
+    p.add_argument("--max-minutes", type=float, default=15.0, help="give up finding that incumbent after this long")
+    p.add_argument("--checkpoint", default=None,
+                   help="checkpoint folder of the starting trainer (default runs/gate_probe/seed<seed>); reused if present")
+    p.add_argument("--variant", action="append", type=parse_variant, default=None, metavar="EVERY:LR",
+                   help="gate interval in iterations and actor lr (repeatable; default 2:1e-4 and 2:3e-6)")
+    p.add_argument("--no-variants", action="store_true", help="run no variant (e.g. only --perturb)")
+    p.add_argument("--minutes", type=float, default=4.0, help="wall-clock minutes per variant (default 4)")
+    p.add_argument("--perturb", action="store_true", help="also measure the incumbent's sensitivity to parameter noise")
+    p.add_argument("--sigmas", type=float, nargs="+", default=[1e-4, 3e-4, 1e-3, 3e-3], help="noise stds for --perturb")
+    p.add_argument("--draws", type=int, default=3, help="noise draws per std and group (default 3)")
+    p.add_argument("--battles", type=int, default=64, help="battles per fresh-seed evaluation (default 64)")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    recipe = load_recipe(args.recipe)
+    if recipe.train.revert_margin is None:
+        raise SystemExit(f"error: {args.recipe} has no policy gate (train.revert_margin)")
+    recipe = recipe.replace(
+        train=recipe.train.replace(scenario=args.scenario, seed=args.seed, checkpoint_every=0, progress_bar=False),
+        logger=recipe.logger.replace(backend="none"),
+    )
+    checkpoint = Path(args.checkpoint or ROOT / "runs" / "gate_probe" / f"seed{args.seed}")
+    if not checkpoint.exists():
+        first_win(recipe, args.scenario, args.win, checkpoint, args.max_minutes)
+    print(f"# gate probe: {Path(args.recipe).name}, seed {args.seed}, start {checkpoint}", flush=True)
+    if args.perturb:
+        perturb(recipe, args.scenario, checkpoint, args.sigmas, args.draws, recipe.train.eval_battles)
+    if not args.no_variants:
+        print("| every | actor lr | gates | accepted (last scores) | best gate score | incumbent on seeds 1/2/3 | frames |\n"
+              "|---:|---:|---:|---|---:|---|---:|", flush=True)
+        for every, lr in args.variant or [(2, 1e-4), (2, 3e-6)]:
+            run_variant(recipe, args.scenario, checkpoint, every, lr, args.minutes, args.battles)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,73 @@
+"""benchmarks/gate_probe.py: the gate probe runs end to end from one checkpoint, and its variants really set the actor step."""
+
+import argparse
+
+import pytest
+
+from tests.scripts import ROOT, load_script
+
+
+def _module():
+    return load_script("benchmarks/gate_probe.py")
+
+
+def _gated_smoke(tmp_path):
+    text = (ROOT / "recipes" / "maddpg_smoke.toml").read_text()
+    text = text.replace('name = "maddpg_smoke"', 'name = "gated_smoke"').replace(
+        "eval_every = 4\n", "eval_every = 1\neval_seed = 77\nrevert_margin = 10.0\n")
+    path = tmp_path / "gated_smoke.toml"
+    path.write_text(text)
+    return path
+
+
+def test_variant_parsing():
+    probe = _module()
+    assert probe.parse_variant("1:1e-5") == (1, 1e-5)
+    for bad in ("2", "0:1e-4", "2:-1", "x:1e-4"):
+        with pytest.raises(argparse.ArgumentTypeError, match="EVERY:LR"):
+            probe.parse_variant(bad)
+
+
+def test_probe_runs_from_one_checkpoint_and_holds_the_variant_lr(tmp_path, capsys, monkeypatch):
+    probe = _module()
+    recipe = _gated_smoke(tmp_path)
+    ckpt = tmp_path / "start"
+    seen = []
+    real = probe.run_variant
+
+    def spy(recipe_, scenario, checkpoint, every, lr, minutes, battles):
+        line = real(recipe_, scenario, checkpoint, every, lr, minutes, battles)
+        seen.append(line)
+        return line
+
+    monkeypatch.setattr(probe, "run_variant", spy)
+    # each variant runs at least one gate; --win 0: the first gate evaluation makes the incumbent
+    assert probe.main(["--recipe", str(recipe), "--win", "0", "--checkpoint", str(ckpt), "--minutes", "0",
+                       "--variant", "1:3e-6", "--perturb", "--sigmas", "1e-3", "--draws", "1", "--battles", "4"]) == 0
+    out = capsys.readouterr().out
+    assert ckpt.exists() and "incumbent:" in out and "| attack |" in out and "| detect |" in out
+    assert len(seen) == 1 and seen[0].startswith("| 1 | 3e-06 | 1 |")
+    # reusing the checkpoint does not train a new start
+    assert probe.main(["--recipe", str(recipe), "--checkpoint", str(ckpt), "--no-variants"]) == 0
+    assert "incumbent:" not in capsys.readouterr().out
+
+
+def test_variant_lr_survives_a_restore(tmp_path):
+    """The variant's actor lr is the one in effect after a rejection restores the incumbent."""
+    probe = _module()
+    from uavswarm.maddpg.config import load_recipe
+
+    recipe = load_recipe(_gated_smoke(tmp_path))
+    recipe = recipe.replace(logger=recipe.logger.replace(backend="none"),
+                            train=recipe.train.replace(checkpoint_every=0, progress_bar=False))
+    ckpt = tmp_path / "start"
+    probe.first_win(recipe, "train-1", 0.0, ckpt, 5.0)
+    trainer = probe._trainer(recipe, "train-1")
+    trainer.load_checkpoint(ckpt)
+    for group in (*trainer.learner.actor_optimizer.param_groups, *trainer.incumbent["actor_optimizer"]["param_groups"]):
+        group["lr"] = 3e-6
+    from tests.maddpg.test_trainer import _result
+
+    trainer.gate(_result(100.0))  # a new best
+    assert trainer.gate(_result(0.0))  # rejected: restored
+    assert {g["lr"] for g in trainer.learner.actor_optimizer.param_groups} == {3e-6}
