@@ -92,6 +92,7 @@ def perturb(recipe, scenario: str, checkpoint: Path, sigmas: list[float], draws:
     lines = [f"incumbent, unperturbed: {score(trainer._acting):.1f} %",
              "| perturbed | " + " | ".join(f"σ = {s:g}" for s in sigmas) + " |",
              "|---|" + "---|" * len(sigmas)]
+    print("\n".join(lines), flush=True)
     for which in ("all", *trainer.groups):
         cells = []
         for sigma in sigmas:

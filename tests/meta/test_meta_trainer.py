@@ -278,3 +278,18 @@ def test_zero_inner_steps_is_weighted_joint_training():
     for p, p0, g in zip(net.parameters(), before, grads):
         torch.testing.assert_close(p.detach(), p0 - 0.1 * g, rtol=1e-12, atol=1e-14)
     assert "support_loss_mean" not in metrics and "support_loss_0" not in metrics
+
+
+def test_maddpg_recipe_for_a_gated_recipe_drops_the_gate_with_its_evaluations():
+    """The meta-test's MADDPG run has no periodic evaluations, so a gated recipe's gate goes too
+    (left on, the recipe would be refused: a gate needs eval_every > 0)."""
+    from pathlib import Path
+
+    from uavswarm.maddpg.config import load_recipe
+    from uavswarm.meta.meta_test import maddpg_recipe_for
+
+    gated = load_recipe(Path(__file__).resolve().parents[2] / "recipes" / "maddpg_rper_forget_ego_gated.toml")
+    assert gated.train.revert_margin is not None and gated.train.gate_actor_lr is not None
+    r = maddpg_recipe_for(gated, "test-1", frames=1024, seed=3, device="cpu")
+    assert r.train.eval_every == 0 and r.train.revert_margin is None and r.train.gate_actor_lr is None
+    assert r.train.scenario == "test-1" and r.maddpg == gated.maddpg and r.network == gated.network

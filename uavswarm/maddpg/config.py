@@ -306,7 +306,7 @@ class TrainConfig(Config):
             gate's first rejection on, i.e. once an incumbent is good enough that the gate
             binds. Small steps around a winning incumbent keep candidates near it, so the gate
             can accept better ones instead of rejecting every candidate (``docs/maddpg.md``,
-            "Holding winning play"). Needs ``revert_margin``.
+            "Small actor steps once the gate binds"). Needs ``revert_margin``.
         checkpoint_every: save a checkpoint every this many iterations; 0 disables.
         keep_checkpoints: how many complete checkpoints to keep.
         progress_bar: show a tqdm bar.

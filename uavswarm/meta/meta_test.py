@@ -90,7 +90,8 @@ def maddpg_recipe_for(
     Args:
         recipe: a meta recipe (its ``[maddpg]``, ``[network]``, ``[exploration]``,
             ``[replay]``, ``[logger]`` tables are used) or a MADDPG recipe (all tables but
-            ``[train]``'s scenario/budget/seed/device/evaluation are kept).
+            ``[train]``'s scenario/budget/seed/device/evaluation, and with the evaluations the
+            policy gate, are kept).
         scenario: the scenario to train on.
         frames: the frame budget (``train.total_frames``).
         seed: the run's seed.
@@ -100,10 +101,11 @@ def maddpg_recipe_for(
         progress: tqdm bar of the MADDPG loop.
     """
     if test is None and isinstance(recipe, RecipeConfig):
-        # A MADDPG recipe keeps its own collector sizes and evaluation settings.
+        # A MADDPG recipe keeps its own collector sizes and evaluation settings; the run has no
+        # periodic evaluations, hence no policy gate either.
         train = recipe.train.replace(
             scenario=scenario, total_frames=max(frames, 1), seed=seed, device=device,
-            eval_every=0, checkpoint_every=0, progress_bar=progress,
+            eval_every=0, revert_margin=None, gate_actor_lr=None, checkpoint_every=0, progress_bar=progress,
         )
         eval_cfg = recipe.eval.replace(scenarios=(scenario,))
     else:
