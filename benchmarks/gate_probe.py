@@ -152,7 +152,8 @@ def main(argv=None) -> int:
     p.add_argument("--win", type=float, default=40.0, help="gate score %% that makes the starting incumbent (default 40)")
     p.add_argument("--max-minutes", type=float, default=15.0, help="give up finding that incumbent after this long")
     p.add_argument("--checkpoint", default=None,
-                   help="checkpoint folder of the starting trainer (default runs/gate_probe/seed<seed>); reused if present")
+                   help="checkpoint folder of the starting trainer (default runs/gate_probe/<recipe>-<scenario>-seed<seed>); "
+                        "reused if present")
     p.add_argument("--variant", action="append", type=parse_variant, default=None, metavar="EVERY:LR",
                    help="gate interval in iterations and actor lr (repeatable; default 2:1e-4 and 2:3e-6)")
     p.add_argument("--no-variants", action="store_true", help="run no variant (e.g. only --perturb)")
@@ -171,7 +172,7 @@ def main(argv=None) -> int:
         train=recipe.train.replace(scenario=args.scenario, seed=args.seed, checkpoint_every=0, progress_bar=False),
         logger=recipe.logger.replace(backend="none"),
     )
-    checkpoint = Path(args.checkpoint or ROOT / "runs" / "gate_probe" / f"seed{args.seed}")
+    checkpoint = Path(args.checkpoint or ROOT / "runs" / "gate_probe" / f"{recipe.name}-{args.scenario}-seed{args.seed}")
     if not checkpoint.exists():
         first_win(recipe, args.scenario, args.win, checkpoint, args.max_minutes)
     print(f"# gate probe: {Path(args.recipe).name}, seed {args.seed}, start {checkpoint}", flush=True)
