@@ -7,7 +7,8 @@ probe separates the two questions that matter there, on one shared starting poin
 1. It trains a gated recipe (default ``recipes/maddpg_rper_forget_ego_gated.toml``) until its
    gate has accepted a candidate with at least ``--win`` % success, and checkpoints that
    trainer (``--checkpoint``; an existing checkpoint there is reused, so variants can be
-   added later against the same start).
+   added later against the same start). The checkpoint holds the replay buffer: about
+   0.6 GB with the recipe's 100 k transitions.
 2. ``--perturb``: adds Gaussian noise of each ``--sigmas`` std to the incumbent's parameters
    (all actors, then only the detect actor, then only the attack actor; ``--draws`` draws
    each) and evaluates the perturbed policies on the gate's own battles. This measures how
