@@ -1,10 +1,13 @@
 """Learning benchmark: success rate on a scenario against wall-clock minutes of MADDPG training.
 
-Trains the default recipe (``recipes/maddpg_rper_forget.toml``: Table 3 MADDPG with
-Reward-TD prioritized replay and forgetting) and, every ``--eval-every`` minutes of training
-time, evaluates the deterministic policy (no exploration noise) for ``--battles`` battles.
-The random, charge and scripted baselines are measured in the same run, on the same scenario, seed
-and battle count, so the numbers are comparable on a shared machine. Evaluation time is not
+Trains the default recipe (``recipes/maddpg_rper_forget_ego_gated.toml``,
+:data:`uavswarm.maddpg.config.DEFAULT_RECIPE`: Table 3 MADDPG with Reward-TD prioritized replay
+and forgetting, plus the options of ``docs/maddpg.md`` that make it learn train-1; pass
+``--recipe recipes/maddpg_rper_forget.toml`` for the paper's recipe without them) and, every
+``--eval-every`` minutes of training time, evaluates the deterministic policy (no exploration
+noise) for ``--battles`` battles. The random, charge and scripted baselines are measured in the
+same run, on the same scenario, seed and battle count, so the numbers are comparable on a
+shared machine. Evaluation time is not
 counted as training time.
 
 Prints (and writes with ``--out``) a Markdown table: minutes, frames, gradient updates,
@@ -25,6 +28,7 @@ the way), on which a learner must at least learn to fly there and fire. Values a
 Run::
 
     OMP_NUM_THREADS=1 python benchmarks/learning_maddpg.py --minutes 30 --out runs/learning_maddpg.md
+    python benchmarks/plot_learning.py runs/learning_maddpg.md --out runs/learning_maddpg.png
     OMP_NUM_THREADS=1 python benchmarks/learning_maddpg.py --recipe recipes/maddpg_per.toml --minutes 4 \
         --eval-every 0.75 --env command_post=[120,160] --env airport=[5,230] \
         --env "fire_units=[[230,20],[230,40],[230,60]]"
@@ -43,7 +47,7 @@ import torch
 from uavswarm.config import ConfigError
 from uavswarm.envs import SwarmEnv
 from uavswarm.maddpg.baselines import BASELINES
-from uavswarm.maddpg.config import load_recipe
+from uavswarm.maddpg.config import DEFAULT_RECIPE, load_recipe
 from uavswarm.maddpg.evaluation import evaluate
 from uavswarm.maddpg.trainer import MADDPGTrainer
 from uavswarm.scenario import scenario_config
@@ -75,9 +79,11 @@ def parse_env_overrides(pairs: list[str]) -> dict:
     return out
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of this benchmark."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--recipe", default=str(ROOT / "recipes" / "maddpg_rper_forget.toml"), help="MADDPG recipe TOML")
+    p.add_argument("--recipe", default=str(ROOT / "recipes" / DEFAULT_RECIPE),
+                   help=f"MADDPG recipe TOML (default recipes/{DEFAULT_RECIPE})")
     p.add_argument("--scenario", default="train-1", help="training and evaluation scenario (default train-1)")
     p.add_argument("--minutes", type=float, default=30.0, help="training wall-clock budget in minutes (default 30)")
     p.add_argument("--eval-every", type=float, default=3.0, help="minutes of training between evaluations (default 3)")
@@ -87,7 +93,11 @@ def main(argv=None) -> int:
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
                    help="scenario setting for training and evaluation (JSON value; repeatable)")
     p.add_argument("--out", default=None, help="also write the Markdown table to this file")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     torch.set_num_threads(args.threads)
     overrides = parse_env_overrides(args.env)
     try:
@@ -165,7 +175,7 @@ def main(argv=None) -> int:
         f"success {fresh.success_rate} %, reward {fresh.reward}, ruin number {fresh.ruin_number}.",
     ]
     print(lines[-1], flush=True)
-    recipe_arg = "" if Path(args.recipe).resolve() == (ROOT / "recipes" / "maddpg_rper_forget.toml").resolve() else (
+    recipe_arg = "" if Path(args.recipe).resolve() == (ROOT / "recipes" / DEFAULT_RECIPE).resolve() else (
         f"--recipe {args.recipe} ")
     lines += ["", f"Command: `OMP_NUM_THREADS={args.threads} python benchmarks/learning_maddpg.py {recipe_arg}"
                   f"--minutes {args.minutes:g} --eval-every {args.eval_every:g} --battles {args.battles} "

@@ -10,10 +10,10 @@ battle of the trained policy. Everything lands in the run folder: ``scalars/`` (
 Examples::
 
     python examples/maddpg.py --recipe recipes/maddpg_smoke.toml          # seconds
-    python examples/maddpg.py --frames 2000000 --output-dir runs/maddpg   # the default recipe
+    python examples/maddpg.py --frames 500000 --output-dir runs/maddpg    # the default recipe, ~25 min
     python examples/maddpg.py --output-dir runs/maddpg --resume           # continue that run
+    python examples/maddpg.py --recipe recipes/maddpg_rper_forget.toml    # the paper's recipe, no options
     python examples/maddpg.py --recipe recipes/maddpg_per.toml --logger wandb   # W&B offline
-    python examples/maddpg.py --recipe recipes/maddpg_rper_forget_ego.toml --frames 1000000 --policy best
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_RECIPE = ROOT / "recipes" / "maddpg_rper_forget.toml"
+# uavswarm.maddpg.config.DEFAULT_RECIPE, named here so that --help answers without importing torch
+DEFAULT_RECIPE = ROOT / "recipes" / "maddpg_rper_forget_ego_gated.toml"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,7 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--recipe", default=str(DEFAULT_RECIPE),
-                   help="recipe TOML file (default: recipes/maddpg_rper_forget.toml, the paper's replay)")
+                   help="recipe TOML file (default: recipes/maddpg_rper_forget_ego_gated.toml: the paper's replay "
+                        "and Table 3 numbers plus the options that make it learn train-1, docs/maddpg.md; "
+                        "recipes/maddpg_rper_forget.toml is the paper's recipe without them)")
     p.add_argument("--scenario", default=None,
                    help="training scenario: train-1, train-2, test-1, test-2 or random (default: the recipe's)")
     p.add_argument("--frames", type=int, default=None,
@@ -55,9 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-gif", action="store_true", help="do not film a battle of the trained policy")
     p.add_argument("--gif-steps", type=int, default=None,
                    help="film at most this many steps of the battle (default: until it ends)")
-    p.add_argument("--policy", choices=("last", "best"), default="last",
-                   help="policy to evaluate and film: the last one, or the best of the periodic noise-free "
-                        "evaluations on the training scenario (train.eval_every; default last)")
+    p.add_argument("--policy", choices=("last", "best"), default="best",
+                   help="policy to evaluate and film: the best of the periodic noise-free evaluations on the "
+                        "training scenario (train.eval_every; the last policy when none ran; default), or the "
+                        "last one (with the recipe's policy gate: the incumbent the trainer acts with)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -100,7 +104,7 @@ def main(argv=None) -> int:
     policy, which = trainer.policy, "the last policy"
     if args.policy == "best":
         if trainer.best is None:
-            print("--policy best: no periodic evaluation ran (train.eval_every); using the last policy")
+            print("--policy best: no periodic evaluation ran (train.eval_every); evaluating the last policy")
         else:
             policy = trainer.best_policy()
             which = (f"the best periodic evaluation's policy (frame {trainer.best['frames']}, "

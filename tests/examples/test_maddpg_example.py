@@ -67,6 +67,9 @@ def test_tiny_run_trains_evaluates_films_and_resumes(tmp_path, capsys):
     assert "| train-1 MADDPG |" in text and "| test-1 MADDPG |" in text
     assert (out / "battle.gif").stat().st_size > 0
     assert (out / "eval.md").read_text().startswith("# maddpg_smoke: Table 4 metrics after 256 frames")
+    # --policy best is the default; no periodic evaluation ran in 2 iterations (eval_every = 4)
+    assert "no periodic evaluation ran (train.eval_every); evaluating the last policy" in text
+    assert "Policy: the last policy." in (out / "eval.md").read_text()
     assert (out / "scalars" / "loss" / "loss_value.csv").is_file()
     with pytest.raises(SystemExit):  # refusing to overwrite a run without --resume
         example.main([*common, "--frames", "512", "--no-gif"])

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from uavswarm.config import ConfigError
-from uavswarm.maddpg.config import REPLAY_ARMS, RecipeConfig, load_recipe
+from uavswarm.maddpg.config import DEFAULT_RECIPE, PAPER_RECIPE, REPLAY_ARMS, RecipeConfig, load_recipe
 from uavswarm.maddpg.trainer import arm_name
 
 RECIPES = Path(__file__).resolve().parents[2] / "recipes"
@@ -36,8 +36,9 @@ def test_arm_recipes_differ_only_in_replay(file, arm):
         assert cfg.replay.alpha == 0.6
 
 
-def test_default_recipe_holds_table3():
-    cfg = load_recipe(RECIPES / "maddpg_rper_forget.toml")
+def test_paper_recipe_holds_table3():
+    assert PAPER_RECIPE == "maddpg_rper_forget.toml"
+    cfg = load_recipe(RECIPES / PAPER_RECIPE)
     m = cfg.maddpg
     assert (m.gamma, m.actor_lr, m.critic_lr, m.tau, m.minibatch_size) == (0.95, 1e-4, 5e-4, 0.01, 32)
     assert cfg.train.frames_per_batch == 1024
@@ -116,3 +117,19 @@ def test_bad_recipe_values_are_one_line_errors_naming_the_key(tmp_path, text, me
 def test_missing_recipe_file():
     with pytest.raises(ConfigError, match="does not exist"):
         load_recipe("recipes/nope.toml")
+
+
+def test_default_recipe_is_the_gated_recipe_on_the_papers_replay():
+    """The recipe examples/maddpg.py and benchmarks/learning_maddpg.py run by default: the
+    paper's replay arm and Table 3 learning rates, critic lr and sizes (the options are the
+    chain of tests above), and the same file in both scripts."""
+    from tests.scripts import load_script
+
+    assert DEFAULT_RECIPE == "maddpg_rper_forget_ego_gated.toml"
+    cfg = load_recipe(RECIPES / DEFAULT_RECIPE)
+    paper = load_recipe(RECIPES / PAPER_RECIPE)
+    assert arm_name(cfg) == arm_name(paper) == "rtd+forgetting"
+    assert cfg.maddpg.replace(actor_preact_l2=0.0, n_step=1) == paper.maddpg
+    assert load_script("examples/maddpg.py").DEFAULT_RECIPE.name == DEFAULT_RECIPE
+    bench = load_script("benchmarks/learning_maddpg.py").build_parser().parse_args([])
+    assert Path(bench.recipe).name == DEFAULT_RECIPE

@@ -22,6 +22,8 @@ from pathlib import Path
 from uavswarm.config import Config, ConfigError, check_choice, check_device, check_range, load_toml
 
 __all__ = [
+    "DEFAULT_RECIPE",
+    "PAPER_RECIPE",
     "NetworkConfig",
     "MADDPGConfig",
     "ExplorationConfig",
@@ -433,6 +435,16 @@ class RecipeConfig(Config):
                 f"maddpg.n_step={self.maddpg.n_step} is more than the {steps} steps per battle of a collected batch "
                 f"(train.frames_per_batch / train.num_envs), where k-step targets are cut"
             )
+
+
+#: The recipe ``examples/maddpg.py`` and ``benchmarks/learning_maddpg.py`` run when none is
+#: given, a file of the repository's ``recipes/`` folder: the paper's replay (Reward-TD
+#: prioritized + forgetting) and Table 3 numbers, plus the options of ``docs/maddpg.md``
+#: ("Options beyond the paper") without which MADDPG does not learn train-1 on a CPU budget.
+DEFAULT_RECIPE = "maddpg_rper_forget_ego_gated.toml"
+#: The same replay and Table 3 numbers with no option beyond the paper (the "RPER" arm of
+#: Fig. 8-9); on train-1 it wins no battle within 30 minutes of a 2-core CPU.
+PAPER_RECIPE = "maddpg_rper_forget.toml"
 
 
 def load_recipe(path: str | Path) -> RecipeConfig:

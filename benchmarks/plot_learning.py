@@ -1,0 +1,149 @@
+"""Plot the learning benchmark: success rate against training minutes, one line per run.
+
+Reads the Markdown reports that ``benchmarks/learning_maddpg.py --out FILE`` writes (one per
+seed or recipe) and draws each run's success rate of the noise-free policy against wall-clock
+training minutes, with the random, charge and scripted baselines of the first report as
+dashed lines, so several seeds read at a glance.
+
+Run::
+
+    for s in 0 1; do OMP_NUM_THREADS=1 python benchmarks/learning_maddpg.py --seed $s \\
+        --out runs/learning/seed$s.md & done; wait
+    python benchmarks/plot_learning.py runs/learning/seed*.md --out runs/learning/success.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+__all__ = ["parse_report", "plot_reports"]
+
+_HEADER = re.compile(r"^# MADDPG learning on (?P<scenario>\S+) \(recipe `(?P<recipe>[^`]+)`, seed (?P<seed>-?\d+)\)")
+
+
+def _mean(cell: str) -> float:
+    """``"92.97 ± 25.57"`` → 92.97."""
+    return float(cell.split("±")[0])
+
+
+def parse_report(text: str) -> dict:
+    """The numbers of one ``learning_maddpg.py`` report.
+
+    Args:
+        text: the Markdown the benchmark printed or wrote with ``--out``.
+
+    Returns:
+        ``{"scenario", "recipe", "seed", "baselines": {name: success %}, "minutes": [...],
+        "frames": [...], "success": [...], "reward": [...]}`` (means; the lists in table order).
+
+    Raises:
+        ValueError: the text is not such a report (no header line or no training rows).
+
+    Examples:
+        >>> r = parse_report('''# MADDPG learning on train-1 (recipe `x.toml`, seed 3)
+        ...
+        ... | policy | success rate % | episode reward | ruin number |
+        ... |---|---|---|---|
+        ... | random | 0.00 ± 0.00 | -0.41 ± 0.75 | 0.01 ± 0.09 |
+        ...
+        ... | train minutes | frames | updates | battles | success rate % | episode reward | ruin number |
+        ... |---|---|---|---|---|---|---|
+        ... | 0.0 | 0 | 0 | 0 | 0.00 ± 0.00 | -0.06 ± 0.00 | 0.00 ± 0.00 |
+        ... | 3.0 | 51200 | 1600 | 338 | 90.62 ± 29.15 | 12.38 ± 4.89 | 0.91 ± 0.29 |''')
+        >>> r["seed"], r["baselines"], r["minutes"], r["success"]
+        (3, {'random': 0.0}, [0.0, 3.0], [0.0, 90.62])
+    """
+    lines = text.splitlines()
+    head = next((m for m in map(_HEADER.match, lines) if m), None)
+    if head is None:
+        raise ValueError("not a learning_maddpg.py report: no '# MADDPG learning on …' header line")
+    out = {"scenario": head["scenario"], "recipe": head["recipe"], "seed": int(head["seed"]), "baselines": {},
+           "minutes": [], "frames": [], "success": [], "reward": []}
+    table = None
+    for line in lines:
+        if line.startswith("| policy |"):
+            table = "baselines"
+        elif line.startswith("| train minutes |"):
+            table = "training"
+        elif not line.startswith("|"):
+            table = None
+        elif table and not line.startswith("|---"):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if table == "baselines":
+                out["baselines"][cells[0]] = _mean(cells[1])
+            else:
+                out["minutes"].append(float(cells[0]))
+                out["frames"].append(int(cells[1]))
+                out["success"].append(_mean(cells[4]))
+                out["reward"].append(_mean(cells[5]))
+    if not out["minutes"]:
+        raise ValueError("not a learning_maddpg.py report: no training table rows")
+    return out
+
+
+def plot_reports(reports: list[dict], path: str | Path, *, title: str | None = None) -> Path:
+    """Draw the success curves of ``reports`` (from :func:`parse_report`) into a PNG.
+
+    Args:
+        reports: parsed reports; their baselines are drawn from the first one.
+        path: the PNG to write (its folder is created).
+        title: the figure title (default: scenario and recipe of the first report).
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Examples:
+        >>> r = {"scenario": "train-1", "recipe": "x.toml", "seed": 0, "baselines": {"random": 0.0},
+        ...      "minutes": [0.0, 3.0], "frames": [0, 51200], "success": [0.0, 90.6], "reward": [0.0, 12.0]}
+        >>> import tempfile, os
+        >>> os.path.getsize(plot_reports([r], tempfile.mkdtemp() + "/s.png")) > 0
+        True
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(7.5, 4.2), dpi=110)
+    for r in reports:
+        ax.plot(r["minutes"], r["success"], marker="o", ms=3.5, lw=1.6, label=f"seed {r['seed']}")
+    styles = {"scripted": ("#2a7", "--"), "charge": ("#c80", ":"), "random": ("#888", "-.")}
+    for name, value in reports[0]["baselines"].items():
+        color, ls = styles.get(name, ("#555", "--"))
+        ax.axhline(value, color=color, ls=ls, lw=1.2, label=f"{name} ({value:.0f} %)")
+    first = reports[0]
+    ax.set_title(title or f"MADDPG on {first['scenario']}: recipe {first['recipe']}", fontsize=10)
+    ax.set_xlabel("training minutes (wall clock, one CPU thread per run)")
+    ax.set_ylabel("success rate of the noise-free policy, %")
+    ax.set_ylim(-3, 103)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="center right", ncol=1)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("reports", nargs="+", help="Markdown reports written by learning_maddpg.py --out")
+    p.add_argument("--out", required=True, help="PNG to write")
+    p.add_argument("--title", default=None, help="figure title (default: scenario and recipe)")
+    args = p.parse_args(argv)
+    reports = []
+    for name in args.reports:
+        try:
+            reports.append(parse_report(Path(name).read_text()))
+        except (OSError, ValueError) as err:
+            raise SystemExit(f"error: {name}: {err}") from None
+    print(plot_reports(reports, args.out, title=args.title))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
