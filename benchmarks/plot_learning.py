@@ -112,7 +112,8 @@ def plot_reports(reports: list[dict], path: str | Path, *, title: str | None = N
     fig, ax = plt.subplots(figsize=(7.5, 4.2), dpi=110)
     for r in reports:
         ax.plot(r["minutes"], r["success"], marker="o", ms=3.5, lw=1.6, label=f"seed {r['seed']}")
-    styles = {"scripted": ("#2a7", "--"), "charge": ("#c80", ":"), "random": ("#888", "-.")}
+    # greys, so that no baseline shares a colour with a run's line
+    styles = {"scripted": ("#222", "--"), "charge": ("#666", ":"), "random": ("#aaa", "-.")}
     for name, value in reports[0]["baselines"].items():
         color, ls = styles.get(name, ("#555", "--"))
         ax.axhline(value, color=color, ls=ls, lw=1.2, label=f"{name} ({value:.0f} %)")
