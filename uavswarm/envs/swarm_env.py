@@ -38,6 +38,7 @@ from uavswarm.scenario import (
     scenario_config,
     scripted_policy,
 )
+from uavswarm.scenario.ops import float_mask, stack_last
 
 __all__ = ["SwarmEnv", "fused_step", "GROUPS", "EPISODE_KEYS", "DETECT_ACTION_DIM", "ATTACK_ACTION_DIM"]
 
@@ -57,11 +58,10 @@ ATTACK_ACTION_DIM = 2 + N_TARGETS
 def _episode_stats(state: BattleState) -> torch.Tensor:
     """``(B, 6)`` float32: win, command post, airport, radars destroyed, detect / attack UAVs alive."""
     f32 = torch.float32
-    cp = state.command_post_destroyed.to(f32)
-    return torch.stack(
-        (cp, cp, state.airport_destroyed.to(f32), state.radar_destroyed.sum(-1).to(f32),
-         state.uav_alive[:, :N_DETECT].sum(-1).to(f32), state.uav_alive[:, N_DETECT:].sum(-1).to(f32)),
-        -1,
+    cp = float_mask(state.command_post_destroyed)
+    return stack_last(
+        (cp, cp, float_mask(state.airport_destroyed), state.radar_destroyed.sum(-1).to(f32),
+         state.uav_alive[:, :N_DETECT].sum(-1).to(f32), state.uav_alive[:, N_DETECT:].sum(-1).to(f32))
     )
 
 

@@ -13,6 +13,8 @@ import math
 
 import torch
 
+from uavswarm.scenario.ops import stack_last
+
 __all__ = ["move_uavs", "wrap_angle"]
 
 
@@ -66,7 +68,7 @@ def move_uavs(
     new_heading = wrap_angle(heading + turn.clamp(-1.0, 1.0) * (max_turn_rate * dt))
     new_speed = (speed + accel.clamp(-1.0, 1.0) * (max_accel * dt)).clamp(v_min, v_max)
     travel = new_speed * dt  # (B, U); the products at (B, U) size, then stacked (no broadcast)
-    step = torch.stack((travel * new_heading.cos(), travel * new_heading.sin()), -1)
+    step = stack_last((travel * new_heading.cos(), travel * new_heading.sin()))
     new_pos = (pos + step).clamp(0.0, map_size)  # (B, U, 2)
     keep = ~alive
     new_pos = torch.where(keep.unsqueeze(-1), pos, new_pos)  # (B, U, 2)

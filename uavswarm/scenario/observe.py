@@ -27,6 +27,7 @@ from __future__ import annotations
 import torch
 
 from uavswarm.scenario.config import N_DETECT, N_FIRE_UNITS, N_UAV
+from uavswarm.scenario.ops import float_mask, stack_last
 from uavswarm.scenario.state import BattleConstants, BattleState
 
 __all__ = ["observe", "global_state", "observe_and_state", "OWN_DIM", "OTHER_DIM", "FIRE_UNIT_DIM", "OBS_DIM", "STATE_DIM"]
@@ -43,8 +44,8 @@ STATE_DIM = N_UAV * UAV_STATE_DIM + N_FIRE_UNITS * FIRE_UNIT_STATE_DIM + STRATEG
 
 def _strategic(state: BattleState, scale: float) -> torch.Tensor:
     return torch.cat(
-        (state.command_post_pos * scale, state.command_post_destroyed.float().unsqueeze(-1),
-         state.airport_pos * scale, state.airport_destroyed.float().unsqueeze(-1)),
+        (state.command_post_pos * scale, float_mask(state.command_post_destroyed).unsqueeze(-1),
+         state.airport_pos * scale, float_mask(state.airport_destroyed).unsqueeze(-1)),
         -1,
     )  # (B, 6)
 
@@ -70,7 +71,7 @@ def observe_and_state(state: BattleState, const: BattleConstants) -> tuple[torch
     b = state.uav_pos.shape[0]
     dev = state.uav_pos.device
     f32 = torch.float32
-    alive_f = state.uav_alive.to(f32)  # (B, U); float: index_select on bool is several times slower
+    alive_f = float_mask(state.uav_alive)  # (B, U); float: index_select on bool is several times slower
     alive_col = alive_f.unsqueeze(-1)  # (B, U, 1)
 
     # per-UAV feature table (B, U, 9): 1, x, y, cos φ, sin φ, v, a^{t-1} (the "other UAV" block
@@ -86,8 +87,9 @@ def observe_and_state(state: BattleState, const: BattleConstants) -> tuple[torch
     torch.mul(state.uav_speed, 1.0 / cfg.v_max, out=feat[..., 5])
     feat[..., 6:9] = state.uav_last_action
 
-    # own block (9): x, y, cos φ, sin φ, v, ARM, ATG, alive, step; zeros for a destroyed UAV
-    own = torch.empty((b, N_UAV, OWN_DIM), device=dev)
+    # own block (9): x, y, cos φ, sin φ, v, ARM, ATG, alive, step, then the strategic targets
+    # (6); built as one (B, U, 15) block, all zeros for a destroyed UAV
+    own = torch.empty((b, N_UAV, OWN_DIM + STRATEGIC_DIM), device=dev)
     own[..., 0:5] = feat[..., 1:6]
     own[:, :N_DETECT, 5:7] = 0.0
     torch.mul(state.arm_left, 1.0 / max(cfg.arm_per_uav, 1), out=own[:, N_DETECT:, 5])
@@ -95,14 +97,15 @@ def observe_and_state(state: BattleState, const: BattleConstants) -> tuple[torch
     own[..., 7] = 1.0  # alive (times the alive mask below)
     step_frac = state.step.to(f32).mul_(1.0 / cfg.max_steps)  # (B,)
     own[..., 8] = step_frac.unsqueeze(1)
-    own.mul_(alive_col)
     strategic = _strategic(state, scale)  # (B, 6)
-    strategic_rows = strategic.unsqueeze(1) * alive_col  # (B, U, 6)
+    own[..., OWN_DIM:] = strategic.unsqueeze(1)
+    own.mul_(alive_col)
 
     # the other UAVs j != i, visible iff both alive and j within i's detection range
     dist = torch.cdist(state.uav_pos, state.uav_pos, compute_mode="donot_use_mm_for_euclid_dist")
     dist = torch.index_select(dist.view(b, N_UAV * N_UAV), 1, const.other_pair_index)  # (B, U·(U-1))
-    visible = (dist <= const.observer_range).to(f32)  # (B, U·(U-1))
+    # compared straight into a float tensor: several times faster on CPU than a bool result
+    visible = torch.le(dist, const.observer_range, out=torch.empty_like(dist))  # (B, U·(U-1)) 0/1
     visible *= torch.index_select(alive_f, 1, const.other_index.view(-1))
     visible *= torch.index_select(alive_f, 1, const.self_index)
     # whole 9-float rows of the table (much cheaper than selecting single columns), masked in place
@@ -114,23 +117,22 @@ def observe_and_state(state: BattleState, const: BattleConstants) -> tuple[torch
     fu = torch.empty((b, N_FIRE_UNITS, FIRE_UNIT_DIM), device=dev)
     fu[..., 0] = 1.0
     torch.mul(state.fire_unit_pos, scale, out=fu[..., 1:3])
-    fu[..., 3] = state.radar_emitting
+    fu[..., 3] = float_mask(state.radar_emitting)
     torch.mul(state.sam_launched, 1.0 / cfg.salvo_max, out=fu[..., 4])
-    fu[..., 5] = state.radar_destroyed
-    fu.mul_(known.unsqueeze(-1))
+    fu[..., 5] = float_mask(state.radar_destroyed)
+    fu.mul_(float_mask(known).unsqueeze(-1))
     fu_rows = fu.view(b, 1, N_FIRE_UNITS * FIRE_UNIT_DIM) * alive_col  # (B, U, 18)
 
-    obs = torch.cat((own, strategic_rows, others.view(b, N_UAV, -1), fu_rows), -1)  # (B, U, OBS_DIM)
+    obs = torch.cat((own, others.view(b, N_UAV, -1), fu_rows), -1)  # (B, U, OBS_DIM)
 
     # global state: per UAV its own 8 observation columns (x, y, cos, sin, v, ARM, ATG, alive;
     # all zeros once destroyed), per fire unit 8 columns, strategic targets, step
-    fu_state = torch.stack(
+    fu_state = stack_last(
         (state.fire_unit_pos[..., 0] * scale, state.fire_unit_pos[..., 1] * scale,
-         state.radar_on.to(f32), state.radar_destroyed.to(f32),
-         known.to(f32), state.fire_unit_alerted.to(f32),
+         float_mask(state.radar_on), float_mask(state.radar_destroyed),
+         float_mask(known), float_mask(state.fire_unit_alerted),
          state.sam_left.to(f32) / max(cfg.sam_missiles, 1),
-         state.missile_active.to(f32).mean(-1)),
-        -1,
+         float_mask(state.missile_active).mean(-1)),
     )  # (B, F, 8)
     gstate = torch.cat(
         (own[..., 0:UAV_STATE_DIM].reshape(b, N_UAV * UAV_STATE_DIM), fu_state.view(b, -1), strategic,

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import torch
 
+from uavswarm.scenario.ops import amin_short, float_mask
+
 __all__ = ["team_event_reward", "shaping_distance", "distance_shaping", "uav_rewards"]
 
 
@@ -53,10 +55,10 @@ def team_event_reward(
         16.0
     """
     return (
-        reward_win * win.float()
-        + reward_loss * loss.float()
-        + reward_command_post * command_post_destroyed_now.float()
-        + reward_airport * airport_destroyed_now.float()
+        reward_win * float_mask(win)
+        + reward_loss * float_mask(loss)
+        + reward_command_post * float_mask(command_post_destroyed_now)
+        + reward_airport * float_mask(airport_destroyed_now)
         + reward_radar * radars_destroyed_now.float()
         + reward_detect_lost * detect_lost_now.float()
         + reward_attack_lost * attack_lost_now.float()
@@ -93,7 +95,7 @@ def shaping_distance(
     # reduced over F in the (B, F, U) layout, where the step stores its distances contiguously
     fu_uav_dist = uav_fu_dist.transpose(1, 2)  # (B, F, U)
     penalty = (~fire_unit_counts).to(fu_uav_dist.dtype).mul_(1e9).unsqueeze(-1)  # (B, F, 1)
-    d_fu = (fu_uav_dist + penalty).amin(1)
+    d_fu = amin_short(fu_uav_dist + penalty, 1)
     d_cp = torch.hypot(uav_pos[..., 0] - command_post_pos[:, 0:1], uav_pos[..., 1] - command_post_pos[:, 1:2])  # (B, U)
     return torch.where(fire_unit_counts.any(-1, keepdim=True), d_fu, d_cp)
 

@@ -65,8 +65,11 @@ def update_red_knowledge(
         ...     torch.tensor([[[9.0], [50.0]]]), torch.ones(1, 2, dtype=torch.bool), torch.tensor([10.0, 35.0])).item()
         True
     """
-    seen = (uav_fu_dist <= uav_range[:, None]) & uav_alive.unsqueeze(-1)  # (B, U, F)
-    return known | (emitting & seen.any(1))
+    # any live UAV with d <= r  <=>  the least d - r over live UAVs is <= 0 (the sign of a
+    # float difference is exact); on CPU a float minimum is about twice as fast as the bool
+    # comparison, mask and any() it replaces
+    margin = torch.where(uav_alive.unsqueeze(-1), uav_fu_dist - uav_range[:, None], float("inf"))  # (B, U, F)
+    return known | (emitting & (margin.amin(1) <= 0.0))
 
 
 def blue_alert(
@@ -88,5 +91,5 @@ def blue_alert(
         ...     torch.ones(1, 1, dtype=torch.bool), 40.0).item()
         True
     """
-    near = (uav_fu_dist <= alert_range) & uav_alive.unsqueeze(-1)
-    return alerted | near.any(1)
+    nearest = torch.where(uav_alive.unsqueeze(-1), uav_fu_dist, float("inf")).amin(1)  # (B, F)
+    return alerted | (nearest <= alert_range)

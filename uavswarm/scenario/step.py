@@ -29,6 +29,7 @@ from tensordict import TensorDict
 from uavswarm.scenario.blue import blue_doctrine
 from uavswarm.scenario.config import N_ATTACK, N_DETECT, N_FIRE_UNITS, N_TARGETS, N_UAV
 from uavswarm.scenario.kinematics import move_uavs
+from uavswarm.scenario.ops import float_mask, stack_last
 from uavswarm.scenario.rewards import distance_shaping, shaping_distance, team_event_reward, uav_rewards
 from uavswarm.scenario.sensing import blue_alert, pairwise_distance, update_red_knowledge
 from uavswarm.scenario.state import BattleConstants, BattleState
@@ -197,11 +198,11 @@ def battle_step(
 
     # (ϖ/ϖ_max, u/u_max, M/5) of this step, zeros for UAVs dead at its start; columns masked
     # at (B, U) size before the stack (a broadcast over the trailing 3 is slower on CPU)
-    alive0_f = alive0.to(torch.float32)
+    alive0_f = float_mask(alive0)
     choice_col = torch.zeros((b, N_UAV), device=pos.device)
     choice_col[:, N_DETECT:] = target_choice.float() / (N_TARGETS - 1)
-    last_action = torch.stack(
-        (turn.clamp(-1.0, 1.0) * alive0_f, accel.clamp(-1.0, 1.0) * alive0_f, choice_col.mul_(alive0_f)), -1
+    last_action = stack_last(
+        (turn.clamp(-1.0, 1.0) * alive0_f, accel.clamp(-1.0, 1.0) * alive0_f, choice_col.mul_(alive0_f))
     )
 
     new_state = _new_state(

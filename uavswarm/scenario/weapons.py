@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import torch
 
+from uavswarm.scenario.ops import float_mask
 from uavswarm.scenario.sensing import vector_length
 
 __all__ = ["red_fire", "launch_sam_missiles", "advance_sam_missiles"]
@@ -106,7 +107,7 @@ def red_fire(
     fired = used_arm | used_atg
     p_kill = hit_prob * torch.where(dist <= high_kill_range, kill_prob_high, kill_prob_low)
     kill = fired & (u < p_kill)  # (B, A)
-    hits = torch.zeros_like(target_alive, dtype=torch.float32).scatter_add_(1, choice, kill.float()) > 0  # (B, T)
+    hits = torch.zeros_like(target_alive, dtype=torch.float32).scatter_add_(1, choice, float_mask(kill)) > 0  # (B, T)
     return {
         "radar_destroyed": radar_destroyed | hits[:, 1 : 1 + n_fu],
         "command_post_destroyed": command_post_destroyed | hits[:, 1 + n_fu],
@@ -222,11 +223,11 @@ def advance_sam_missiles(
     dist = vector_length(to_target)
     impact = guided & (dist <= step_length)
     # fraction of the way to the target flown this step: all of it on impact, none unguided
-    frac = torch.where(impact, 1.0, step_length / dist.clamp_min(1e-6)) * guided
+    frac = torch.where(impact, 1.0, step_length / dist.clamp_min(1e-6)) * float_mask(guided)
     new_pos = missile_pos + to_target * frac.unsqueeze(-1)
     kill = impact & (u < kill_prob)
     uav_killed = torch.zeros_like(uav_alive, dtype=torch.float32).scatter_add_(
-        1, flat_target, kill.view(b, f * s).float()
+        1, flat_target, float_mask(kill.view(b, f * s))
     ) > 0
     age = missile_age + missile_active.long()
     active = guided & ~impact & (age < max_age)
