@@ -109,8 +109,8 @@ def observe_and_state(state: BattleState, const: BattleConstants) -> tuple[torch
     visible *= torch.index_select(alive_f, 1, const.other_index.view(-1))
     visible *= torch.index_select(alive_f, 1, const.self_index)
     # whole 9-float rows of the table (much cheaper than selecting single columns), masked in place
-    others = torch.index_select(feat, 1, const.other_index.view(-1))  # (B, U·(U-1), 9)
-    others.mul_(visible.unsqueeze(-1))
+    # (out of place: on CPU about 20 % faster than masking the selection in place)
+    others = torch.mul(torch.index_select(feat, 1, const.other_index.view(-1)), visible.unsqueeze(-1))  # (B, U·(U-1), 9)
 
     # the fire units from the shared red picture, all zeros for units red has not located
     known = state.fire_unit_known
