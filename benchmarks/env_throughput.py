@@ -15,6 +15,10 @@ Run (VMAS comes with the ``bench`` extra)::
 Wall-clock timings by default; ``--clock cpu`` times this process's CPU time instead, which
 other processes on a shared CPU disturb much less (use it with ``--threads 1``). The best of
 ``--repeats`` timed runs per cell is reported. Target on a 2-core CPU at 4096 battles: >= 1,000,000 agent-steps/s and ratio >= 1.
+
+The process first calls :func:`uavswarm.envs.retain_freed_memory` (glibc keeps freed blocks
+for reuse, so the 10 MB observation tensors of large batches stop page-faulting); both
+environments run under it. ``--no-retain-memory`` keeps glibc's defaults, for comparison.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import torch
 from tqdm import tqdm
 
 from uavswarm.config import Config, ConfigError, check_choice, check_range
-from uavswarm.envs import SwarmEnv
+from uavswarm.envs import SwarmEnv, retain_freed_memory
 from uavswarm.scenario import N_ATTACK, N_TARGETS, N_UAV, battle_step, n_random, observe_and_state
 
 
@@ -45,6 +49,7 @@ class ThroughputConfig(Config):
         scenario: SwarmEnv scenario name.
         vmas: also time VMAS ``simple_spread``.
         clock: ``"wall"`` (``time.perf_counter``) or ``"cpu"`` (``time.process_time``).
+        retain_memory: call :func:`uavswarm.envs.retain_freed_memory` before timing.
     """
 
     batches: tuple[int, ...] = (1, 64, 1024, 4096)
@@ -56,6 +61,7 @@ class ThroughputConfig(Config):
     scenario: str = "train-1"
     vmas: bool = True
     clock: str = "wall"
+    retain_memory: bool = True
 
     def check(self) -> None:
         for b in self.batches:
@@ -135,11 +141,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--scenario", default=defaults.scenario)
     parser.add_argument("--no-vmas", action="store_true", help="skip the VMAS reference")
     parser.add_argument("--clock", default=defaults.clock, help="wall (default) or cpu (this process's CPU time)")
+    parser.add_argument("--no-retain-memory", action="store_true",
+                        help="keep glibc's malloc defaults (no retain_freed_memory)")
     args = parser.parse_args(argv)
     try:
         cfg = ThroughputConfig(
             batches=tuple(args.batches), seconds=args.seconds, min_steps=args.min_steps, repeats=args.repeats,
             threads=args.threads, device=args.device, scenario=args.scenario, vmas=not args.no_vmas, clock=args.clock,
+            retain_memory=not args.no_retain_memory,
         )
     except ConfigError as err:
         parser.error(str(err))
@@ -151,6 +160,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         except ImportError:
             parser.error("VMAS is not installed: pip install 'uavswarm[bench]' (or pass --no-vmas)")
 
+    retained = retain_freed_memory() if cfg.retain_memory else None
     rows = []
     for batch in tqdm(cfg.batches, desc="batch sizes"):
         ours, pure = swarm_rate(batch, cfg)
@@ -158,7 +168,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         rows.append({"batch": batch, "ours": ours, "pure": pure, "vmas": ref, "ratio": ours / ref})
     print(f"\nSwarmEnv({cfg.scenario!r}) vs VMAS simple_spread, device={cfg.device}, "
           f"torch threads={torch.get_num_threads()}, random actions, agent-steps per {cfg.clock}-clock second "
-          f"(best of {cfg.repeats})\n")
+          f"(best of {cfg.repeats}), retain_freed_memory: "
+          f"{'not called' if retained is None else ('on' if retained else 'unavailable (not glibc)')}\n")
     print("| battles | SwarmEnv (TorchRL) | battle_step only | VMAS simple_spread (TorchRL) | ratio ours/VMAS |")
     print("|---:|---:|---:|---:|---:|")
     for r in rows:
