@@ -7,8 +7,9 @@ page-faults on first touch. Through TorchRL's ``step_and_maybe_reset`` loop with
 actions, that is about 630 page faults and 1.5 ms of kernel time per step, about 8 % of it.
 :func:`retain_freed_memory` raises glibc's mmap and trim thresholds so freed blocks are reused
 instead. It changes only when memory goes back to the operating system, never a result. It is
-process-wide, so it is opt-in: ``benchmarks/env_throughput.py`` and the examples call it, and a
-training script of your own may too.
+process-wide, so it is opt-in: ``benchmarks/env_throughput.py`` calls it, and a script of your
+own that steps thousands of battles per call may too (at the 64 battles of the training recipes
+the tensors are about 150 kB and glibc's adaptive threshold already reuses them).
 """
 
 from __future__ import annotations

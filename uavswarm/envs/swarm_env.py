@@ -78,6 +78,18 @@ def _unchanged(snapshot: list[tuple[torch.Tensor, int]], state: BattleState, *te
     return len(now) == len(snapshot) and all(t is t0 and t._version == v for t, (t0, v) in zip(now, snapshot))
 
 
+def _with_rows(state: BattleState, rows: torch.Tensor, fresh: BattleState) -> BattleState:
+    """A copy of ``state`` whose battles ``rows`` (ascending indices) are those of ``fresh``.
+
+    The same as ``state.clone()`` then ``state[mask] = fresh``, in one ``index_copy`` per field
+    (one copy of each field instead of two passes, and no boolean-mask lookup per field).
+    """
+    old, new = state._tensordict._tensordict, fresh._tensordict._tensordict
+    fields = {key: value.index_copy(0, rows, new[key]) for key, value in old.items()}
+    td = state._tensordict
+    return BattleState._from_tensordict(TensorDict._new_unsafe(fields, batch_size=td.batch_size, device=td.device))
+
+
 def fused_step(
     const: BattleConstants,
     state: BattleState,
@@ -340,8 +352,8 @@ class SwarmEnv(EnvBase):
         if not n:
             return self._output(self.battle_state, false, false)
         fresh = initial_state(self.const, n, self._generator)
-        state = self.battle_state.clone()
-        state[mask] = fresh
+        rows = mask.nonzero().squeeze(1)
+        state = _with_rows(self.battle_state, rows, fresh)
         last = self._last_observed(self.battle_state)
         self.battle_state = state
         self._episode_return = torch.where(mask, 0.0, self._episode_return)
@@ -349,8 +361,7 @@ class SwarmEnv(EnvBase):
             return self._output(state, false, false)
         # Only the reset battles changed: observe those alone and copy the others' rows from
         # the last step's observations (a copy: that step's output keeps its values).
-        obs, gstate = (t.clone() for t in last)
-        obs[mask], gstate[mask] = observe_and_state(fresh, self.const)
+        obs, gstate = (t.index_copy(0, rows, new) for t, new in zip(last, observe_and_state(fresh, self.const)))
         out = self._output(state, false, false, obs, gstate)
         # every row of a battle not reset equals the last output's (episode statistics and
         # return of the unchanged state, observations copied), flags aside: false here, as in
