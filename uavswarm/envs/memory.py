@@ -4,7 +4,7 @@ At 4096 battles one :class:`~uavswarm.envs.SwarmEnv` step writes a 10 MB observa
 and each partial reset copies one. By default glibc hands large freed blocks back to the
 kernel (it serves them by ``mmap`` and trims the top of the heap). The next such tensor then
 page-faults on first touch. Through TorchRL's ``step_and_maybe_reset`` loop with random
-actions, that was 150–700 page faults per step in 14 of 16 processes measured here (about 1.5 ms of
+actions, that was 150–700 page faults per step in 24 of 29 processes measured here (about 1.5 ms of
 kernel time, 8 % of the step, at 600), and 0–100 when retained; the count varies from process to
 process, as glibc's adaptive thresholds sometimes keep the blocks by themselves.
 :func:`retain_freed_memory` raises glibc's mmap and trim thresholds so freed blocks are reused
