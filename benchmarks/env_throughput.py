@@ -2,7 +2,7 @@
 
 Both environments run through the same TorchRL loop a collector uses (``rand_action`` then
 ``step_and_maybe_reset``, random actions, auto-reset of finished battles), at the same batch
-sizes, in the same process, one after the other. An *agent-step* is one agent acting once:
+sizes, in the same process, in interleaved rounds. An *agent-step* is one agent acting once:
 SwarmEnv has 7 agents per battle, ``simple_spread`` 3 per world. The ``ratio`` column is
 ours / VMAS per agent-step. The ``battle_step`` column times the pure tensor step alone
 (:func:`uavswarm.scenario.battle_step` + observations + global state), i.e. without TorchRL.
@@ -10,11 +10,15 @@ ours / VMAS per agent-step. The ``battle_step`` column times the pure tensor ste
 Run (VMAS comes with the ``bench`` extra)::
 
     python benchmarks/env_throughput.py                     # 1, 64, 1024, 4096 battles
-    python benchmarks/env_throughput.py --batches 4096 --repeats 3 --threads 2
+    python benchmarks/env_throughput.py --batches 4096 --repeats 7 --threads 2
 
 Wall-clock timings by default; ``--clock cpu`` times this process's CPU time instead, which
-other processes on a shared CPU disturb much less (use it with ``--threads 1``). The best of
-``--repeats`` timed runs per cell is reported. Target on a 2-core CPU at 4096 battles: >= 1,000,000 agent-steps/s and ratio >= 1.
+other processes on a shared CPU disturb much less (use it with ``--threads 1``). Each batch size
+runs ``--repeats`` rounds; a round times one block of each loop (SwarmEnv, its pure step, VMAS),
+in an order that alternates between rounds, so a machine whose speed drifts during the run
+slows all three alike. Rates are the best block of each loop; the ratio is the median of the
+rounds' own ratios, with the least and largest in brackets. Target on a 2-core CPU at 4096
+battles: >= 1,000,000 agent-steps/s and ratio >= 1.
 
 The process first calls :func:`uavswarm.envs.retain_freed_memory` (glibc keeps freed blocks
 for reuse, so the 10 MB observation tensors of large batches stop page-faulting); both
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import statistics
 import time
 
 import torch
@@ -43,7 +48,7 @@ class ThroughputConfig(Config):
         batches: numbers of parallel battles (worlds) to time.
         seconds: minimum timed wall-clock seconds per cell and repeat.
         min_steps: minimum timed steps per cell and repeat.
-        repeats: timed runs per cell; the best is reported.
+        repeats: interleaved timed rounds per batch size (see the module docstring).
         threads: torch intra-op threads (0 = torch's default).
         device: device of both environments.
         scenario: SwarmEnv scenario name.
@@ -55,7 +60,7 @@ class ThroughputConfig(Config):
     batches: tuple[int, ...] = (1, 64, 1024, 4096)
     seconds: float = 2.0
     min_steps: int = 10
-    repeats: int = 2
+    repeats: int = 3
     threads: int = 0
     device: str = "cpu"
     scenario: str = "train-1"
@@ -73,19 +78,45 @@ class ThroughputConfig(Config):
         check_choice("clock", self.clock, ("wall", "cpu"))
 
 
-def _time_loop(step_fn, cfg: ThroughputConfig) -> float:
-    """Best steps/second of ``step_fn`` over ``cfg.repeats`` timed runs (after a warm-up)."""
-    for _ in range(3):
-        step_fn()
+def _timed_block(step_fn, cfg: ThroughputConfig) -> float:
+    """Steps/second of ``step_fn`` over one timed block (at least ``cfg.seconds`` and ``cfg.min_steps``)."""
     clock = time.perf_counter if cfg.clock == "wall" else time.process_time
-    best = 0.0
-    for _ in range(cfg.repeats):
-        n, start = 0, clock()
-        while n < cfg.min_steps or clock() - start < cfg.seconds:
-            step_fn()
-            n += 1
-        best = max(best, n / (clock() - start))
-    return best
+    n, start = 0, clock()
+    while n < cfg.min_steps or clock() - start < cfg.seconds:
+        step_fn()
+        n += 1
+    return n / (clock() - start)
+
+
+def time_interleaved(step_fns: dict, cfg: ThroughputConfig) -> dict[str, list[float]]:
+    """Steps/second of every loop of ``step_fns``, ``cfg.repeats`` timed blocks each, in rounds.
+
+    Each round times one block of every loop, in an order that alternates from round to round,
+    so a machine that speeds up or slows down over the run affects all loops alike and the
+    ratio of two loops within a round stays comparable (after three warm-up steps of each).
+
+    Args:
+        step_fns: name -> a function that runs one step.
+        cfg: the benchmark settings (``repeats``, ``seconds``, ``min_steps``, ``clock``).
+
+    Returns:
+        name -> the steps/second of each round, in round order.
+
+    Examples:
+        >>> cfg = ThroughputConfig(seconds=0.001, min_steps=1, repeats=2)
+        >>> rates = time_interleaved({"noop": lambda: None}, cfg)
+        >>> len(rates["noop"])
+        2
+    """
+    names = list(step_fns)
+    for name in names:
+        for _ in range(3):
+            step_fns[name]()
+    rates = {name: [] for name in names}
+    for r in range(cfg.repeats):
+        for name in names if r % 2 == 0 else reversed(names):
+            rates[name].append(_timed_block(step_fns[name], cfg))
+    return rates
 
 
 def _torchrl_loop(env):
@@ -98,16 +129,13 @@ def _torchrl_loop(env):
     return step
 
 
-def swarm_rate(batch: int, cfg: ThroughputConfig) -> tuple[float, float]:
-    """Agent-steps/s of SwarmEnv through TorchRL, and of the pure tensor step."""
-    env = SwarmEnv(cfg.scenario, num_envs=batch, device=cfg.device, seed=0)
-    env_rate = _time_loop(_torchrl_loop(env), cfg) * batch * N_UAV
-
-    const, dev = env.const, env.device
+def _pure_loop(env: SwarmEnv):
+    """One pure tensor step (battle_step + observations + global state) of ``env``'s battles."""
+    const, dev, batch = env.const, env.device, env.num_envs
     gen = torch.Generator(device=dev).manual_seed(0)
     holder = {"state": env.battle_state}
 
-    def pure_step():
+    def step():
         turn = torch.rand((batch, N_UAV), generator=gen, device=dev) * 2 - 1
         accel = torch.rand((batch, N_UAV), generator=gen, device=dev) * 2 - 1
         choice = torch.randint(0, N_TARGETS, (batch, N_ATTACK), generator=gen, device=dev)
@@ -116,16 +144,40 @@ def swarm_rate(batch: int, cfg: ThroughputConfig) -> tuple[float, float]:
         observe_and_state(state, const)
         holder["state"] = state
 
-    pure_rate = _time_loop(pure_step, cfg) * batch * N_UAV
-    return env_rate, pure_rate
+    return step
 
 
-def vmas_rate(batch: int, cfg: ThroughputConfig) -> float:
-    """Agent-steps/s of VMAS simple_spread through TorchRL's VmasEnv."""
-    from torchrl.envs.libs.vmas import VmasEnv
+def batch_row(batch: int, cfg: ThroughputConfig) -> dict:
+    """One table row: agent-steps/s of SwarmEnv through TorchRL, of its pure tensor step, and of
+    VMAS ``simple_spread`` (``nan`` without ``cfg.vmas``), each the best of its rounds, and the
+    ratio ours / VMAS per agent-step: the median over rounds, with its least and largest value."""
+    env = SwarmEnv(cfg.scenario, num_envs=batch, device=cfg.device, seed=0)
+    loops, agents = {"ours": _torchrl_loop(env), "pure": _pure_loop(env)}, {"ours": N_UAV, "pure": N_UAV}
+    if cfg.vmas:
+        from torchrl.envs.libs.vmas import VmasEnv
 
-    env = VmasEnv("simple_spread", num_envs=batch, continuous_actions=True, device=cfg.device, seed=0)
-    return _time_loop(_torchrl_loop(env), cfg) * batch * env.n_agents
+        ref = VmasEnv("simple_spread", num_envs=batch, continuous_actions=True, device=cfg.device, seed=0)
+        loops["vmas"], agents["vmas"] = _torchrl_loop(ref), ref.n_agents
+    rates = {k: [v * batch * agents[k] for v in vs] for k, vs in time_interleaved(loops, cfg).items()}
+    row = {"batch": batch, "ours": max(rates["ours"]), "pure": max(rates["pure"]), "vmas": float("nan"),
+           "ratio": float("nan"), "ratio_min": float("nan"), "ratio_max": float("nan")}
+    if cfg.vmas:
+        median, low, high = round_ratios(rates["ours"], rates["vmas"])
+        row.update(vmas=max(rates["vmas"]), ratio=median, ratio_min=low, ratio_max=high)
+    return row
+
+
+def round_ratios(ours: list[float], ref: list[float]) -> tuple[float, float, float]:
+    """Median, least and largest of the per-round ratios ``ours[i] / ref[i]``.
+
+    Examples:
+        >>> round_ratios([2.0, 3.0, 1.0], [2.0, 2.0, 2.0])
+        (1.0, 0.5, 1.5)
+    """
+    if len(ours) != len(ref) or not ours:
+        raise ValueError(f"need the same positive number of rounds, got {len(ours)} and {len(ref)}")
+    ratios = sorted(o / r for o, r in zip(ours, ref))
+    return statistics.median(ratios), ratios[0], ratios[-1]
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -163,17 +215,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
     retained = retain_freed_memory() if cfg.retain_memory else None
     rows = []
     for batch in tqdm(cfg.batches, desc="batch sizes"):
-        ours, pure = swarm_rate(batch, cfg)
-        ref = vmas_rate(batch, cfg) if cfg.vmas else float("nan")
-        rows.append({"batch": batch, "ours": ours, "pure": pure, "vmas": ref, "ratio": ours / ref})
+        rows.append(batch_row(batch, cfg))
     print(f"\nSwarmEnv({cfg.scenario!r}) vs VMAS simple_spread, device={cfg.device}, "
           f"torch threads={torch.get_num_threads()}, random actions, agent-steps per {cfg.clock}-clock second "
-          f"(best of {cfg.repeats}), retain_freed_memory: "
+          f"(best of {cfg.repeats} interleaved rounds; ratio: median of the rounds' ratios [least, largest]), "
+          f"retain_freed_memory: "
           f"{'not called' if retained is None else ('on' if retained else 'unavailable (not glibc)')}\n")
     print("| battles | SwarmEnv (TorchRL) | battle_step only | VMAS simple_spread (TorchRL) | ratio ours/VMAS |")
     print("|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['batch']} | {r['ours']:,.0f} | {r['pure']:,.0f} | {r['vmas']:,.0f} | {r['ratio']:.2f} |")
+        print(f"| {r['batch']} | {r['ours']:,.0f} | {r['pure']:,.0f} | {r['vmas']:,.0f} | "
+              f"{r['ratio']:.2f} [{r['ratio_min']:.2f}, {r['ratio_max']:.2f}] |")
     return rows
 
 
