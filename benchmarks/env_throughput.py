@@ -46,8 +46,8 @@ class ThroughputConfig(Config):
 
     Args:
         batches: numbers of parallel battles (worlds) to time.
-        seconds: minimum timed wall-clock seconds per cell and repeat.
-        min_steps: minimum timed steps per cell and repeat.
+        seconds: minimum timed seconds (of ``clock``) per block.
+        min_steps: minimum timed steps per block.
         repeats: interleaved timed rounds per batch size (see the module docstring).
         threads: torch intra-op threads (0 = torch's default).
         device: device of both environments.
