@@ -39,6 +39,7 @@ from uavswarm.scenario import (
     scripted_policy,
 )
 from uavswarm.scenario.ops import float_mask, stack_last
+from uavswarm.scenario.state import state_from_fields
 
 __all__ = ["SwarmEnv", "fused_step", "GROUPS", "EPISODE_KEYS", "DETECT_ACTION_DIM", "ATTACK_ACTION_DIM"]
 
@@ -86,8 +87,7 @@ def _with_rows(state: BattleState, rows: torch.Tensor, fresh: BattleState) -> Ba
     """
     old, new = state._tensordict._tensordict, fresh._tensordict._tensordict
     fields = {key: value.index_copy(0, rows, new[key]) for key, value in old.items()}
-    td = state._tensordict
-    return BattleState._from_tensordict(TensorDict._new_unsafe(fields, batch_size=td.batch_size, device=td.device))
+    return state_from_fields(batch_size=state.batch_size, device=state.device, **fields)
 
 
 def fused_step(
@@ -348,11 +348,10 @@ class SwarmEnv(EnvBase):
             self.battle_state = initial_state(self.const, self.num_envs, self._generator)
             self._episode_return = torch.zeros(self.num_envs, device=self.device)
             return self._output(self.battle_state, false, false)
-        n = int(mask.sum())
-        if not n:
-            return self._output(self.battle_state, false, false)
-        fresh = initial_state(self.const, n, self._generator)
         rows = mask.nonzero().squeeze(1)
+        if not rows.numel():
+            return self._output(self.battle_state, false, false)
+        fresh = initial_state(self.const, rows.numel(), self._generator)
         state = _with_rows(self.battle_state, rows, fresh)
         last = self._last_observed(self.battle_state)
         self.battle_state = state

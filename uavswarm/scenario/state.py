@@ -42,7 +42,7 @@ import dataclasses
 import math
 
 import torch
-from tensordict import tensorclass
+from tensordict import TensorDict, tensorclass
 
 from uavswarm.scenario.config import N_ATTACK, N_DETECT, N_FIRE_UNITS, N_UAV, ScenarioConfig
 
@@ -224,6 +224,15 @@ def draw_layout(
             const.fire_units.expand(batch, N_FIRE_UNITS, 2).clone(),
         )
     return sample_layout(const.cfg, batch, generator, const.device)
+
+
+def state_from_fields(*, batch_size: torch.Size, device: torch.device, **fields: torch.Tensor) -> BattleState:
+    """A :class:`BattleState` of ``fields`` that already have their final shape, dtype and device.
+
+    The hot paths (the step, partial resets) build states with it: it skips the per-field
+    validation of the tensorclass constructor (about 0.15 ms a step at 4096 battles).
+    """
+    return BattleState._from_tensordict(TensorDict._new_unsafe(fields, batch_size=batch_size, device=device))
 
 
 def initial_state(

@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 
 import torch
-from tensordict import TensorDict
 
 from uavswarm.scenario.blue import blue_doctrine
 from uavswarm.scenario.config import N_ATTACK, N_DETECT, N_FIRE_UNITS, N_TARGETS, N_UAV
@@ -32,7 +31,7 @@ from uavswarm.scenario.kinematics import move_uavs
 from uavswarm.scenario.ops import float_mask, stack_last
 from uavswarm.scenario.rewards import distance_shaping, shaping_distance, team_event_reward, uav_rewards
 from uavswarm.scenario.sensing import blue_alert, pairwise_distance, update_red_knowledge
-from uavswarm.scenario.state import BattleConstants, BattleState
+from uavswarm.scenario.state import BattleConstants, BattleState, state_from_fields
 from uavswarm.scenario.weapons import advance_sam_missiles, launch_sam_missiles, red_fire
 
 __all__ = ["battle_step", "random_layout", "n_random"]
@@ -64,12 +63,6 @@ def n_random(const: BattleConstants) -> int:
         45
     """
     return random_layout(const)["sam_kill"].stop
-
-
-def _new_state(*, batch_size: torch.Size, device: torch.device, **fields: torch.Tensor) -> BattleState:
-    # Every field is computed here with its final shape, dtype and device, so the per-field
-    # validation of the tensorclass constructor (about 0.15 ms a step) is skipped.
-    return BattleState._from_tensordict(TensorDict._new_unsafe(fields, batch_size=batch_size, device=device))
 
 
 def battle_step(
@@ -205,7 +198,7 @@ def battle_step(
         (turn.clamp(-1.0, 1.0) * alive0_f, accel.clamp(-1.0, 1.0) * alive0_f, choice_col.mul_(alive0_f))
     )
 
-    new_state = _new_state(
+    new_state = state_from_fields(
         uav_pos=pos, uav_heading=heading, uav_speed=speed, uav_alive=alive, uav_last_action=last_action,
         arm_left=shots["arm_left"], atg_left=shots["atg_left"], attack_reload=shots["reload"], fire_unit_pos=fu_pos,
         radar_on=blue["radar_on"], radar_destroyed=radar_destroyed, radar_on_steps=blue["radar_on_steps"],
