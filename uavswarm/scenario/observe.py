@@ -15,8 +15,11 @@ Each red UAV ``i`` observes (all positions divided by ``map_size``, speeds by ``
 A destroyed UAV's observation is all zeros (its ``alive`` mask is the separate key). The global
 state (for centralized critics) holds everything, including what red has not located.
 
-:func:`observe_and_state` builds both in one pass (what the env's step uses): each block is
-built small and contiguous, already masked (dead UAVs, invisible UAVs, unlocated fire units),
+:func:`observe_and_state` builds both in one pass (what the env's step uses). On CPU that is
+one C loop over the battles (:mod:`uavswarm.scenario.native`, ≈ 4× faster at 4096 battles);
+:func:`observe_and_state_torch` is the same in PyTorch, the reference the kernel is tested
+against bit for bit and the path on other devices. There each block is built small and
+contiguous, already masked (dead UAVs, invisible UAVs, unlocated fire units),
 and the wide observation tensor is written once, by one ``cat``; on CPU a strided write into
 it touches all of its cache lines, and broadcasting over the tiny trailing dimensions of these
 tensors costs more than the arithmetic.
@@ -27,10 +30,11 @@ from __future__ import annotations
 import torch
 
 from uavswarm.scenario.config import N_DETECT, N_FIRE_UNITS, N_UAV
+from uavswarm.scenario.native import native_observe_and_state
 from uavswarm.scenario.ops import float_mask, stack_last
 from uavswarm.scenario.state import BattleConstants, BattleState
 
-__all__ = ["observe", "global_state", "observe_and_state", "OWN_DIM", "OTHER_DIM", "FIRE_UNIT_DIM", "OBS_DIM", "STATE_DIM"]
+__all__ = ["observe", "global_state", "observe_and_state", "observe_and_state_torch", "OWN_DIM", "OTHER_DIM", "FIRE_UNIT_DIM", "OBS_DIM", "STATE_DIM"]
 
 OWN_DIM = 9
 STRATEGIC_DIM = 6
@@ -53,7 +57,10 @@ def _strategic(state: BattleState, scale: float) -> torch.Tensor:
 def observe_and_state(state: BattleState, const: BattleConstants) -> tuple[torch.Tensor, torch.Tensor]:
     """Every red UAV's observation ``(B, U, OBS_DIM)`` and the global state ``(B, STATE_DIM)``.
 
-    Layouts in the module docstring and in :func:`global_state`.
+    Layouts in the module docstring and in :func:`global_state`. On CPU the C kernel of
+    :mod:`uavswarm.scenario.native` computes them, bit for bit as the PyTorch code below
+    (:func:`observe_and_state_torch`), which runs on other devices and where the kernel is not
+    built or disabled (``UAVSWARM_NATIVE=0``).
 
     Args:
         state: the battle state.
@@ -65,6 +72,28 @@ def observe_and_state(state: BattleState, const: BattleConstants) -> tuple[torch
         >>> obs, gstate = observe_and_state(initial_state(const, 2), const)
         >>> obs.shape, gstate.shape
         (torch.Size([2, 7, 87]), torch.Size([2, 87]))
+    """
+    if state.uav_pos.device.type == "cpu":
+        heading = state.uav_heading
+        out = native_observe_and_state(state, const, torch.cos(heading), torch.sin(heading))
+        if out is not None:
+            return out
+    return observe_and_state_torch(state, const)
+
+
+def observe_and_state_torch(state: BattleState, const: BattleConstants) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`observe_and_state` in PyTorch ops only: the reference, and the path off CPU.
+
+    Args:
+        state: the battle state.
+        const: the battle constants.
+
+    Examples:
+        >>> from uavswarm.scenario import ScenarioConfig, initial_state
+        >>> const = BattleConstants.from_config(ScenarioConfig())
+        >>> s = initial_state(const, 2)
+        >>> all(torch.equal(a, b) for a, b in zip(observe_and_state_torch(s, const), observe_and_state(s, const)))
+        True
     """
     cfg = const.cfg
     scale = 1.0 / cfg.map_size

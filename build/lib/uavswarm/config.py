@@ -1,0 +1,232 @@
+"""Typed, validated configuration: the one config mechanism of uavswarm.
+
+Every user-facing component (scenario, replay, MADDPG, meta-trainer, recipes) describes its
+settings as a dataclass deriving from :class:`Config`. Construction type-checks every field
+against its annotation and then calls :meth:`Config.check`, where a component states its value
+ranges with :func:`check_range` / :func:`check_choice`. Recipes are TOML files whose tables map
+onto nested configs through :meth:`Config.from_dict`, which rejects unknown keys. Every error is
+a :class:`ConfigError` with one line naming the offending key, raised before any work starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal, Mapping, TypeVar, Union, get_args, get_origin, get_type_hints
+
+__all__ = ["Config", "ConfigError", "check_range", "check_choice", "check_device", "load_toml"]
+
+C = TypeVar("C", bound="Config")
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, of the wrong type or out of range (one-line message)."""
+
+
+def check_range(
+    name: str,
+    value: float,
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> None:
+    """Raise :class:`ConfigError` unless ``low <= value <= high`` (bounds optional, open if asked).
+
+    Args:
+        name: the key, as the user wrote it (used in the message).
+        value: the value to check.
+        low, high: inclusive bounds, ``None`` for unbounded.
+        low_open, high_open: make the corresponding bound exclusive.
+
+    Examples:
+        >>> check_range("gamma", 0.95, 0.0, 1.0)
+        >>> check_range("psi", -1, 0)
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: psi=-1 is out of range: must be >= 0
+    """
+    if low is not None and (value <= low if low_open else value < low):
+        raise ConfigError(f"{name}={value!r} is out of range: must be {'>' if low_open else '>='} {low}")
+    if high is not None and (value >= high if high_open else value > high):
+        raise ConfigError(f"{name}={value!r} is out of range: must be {'<' if high_open else '<='} {high}")
+
+
+def check_choice(name: str, value: Any, choices: typing.Iterable[Any]) -> None:
+    """Raise :class:`ConfigError` unless ``value`` is one of ``choices``.
+
+    Examples:
+        >>> check_choice("replay", "uniform", ("rtd", "per", "uniform"))
+    """
+    choices = tuple(choices)
+    if value not in choices:
+        raise ConfigError(f"{name}={value!r} is not one of {', '.join(map(repr, choices))}")
+
+
+def check_device(name: str, value: str) -> None:
+    """Raise :class:`ConfigError` unless ``value`` names a torch device (``cpu``, ``cuda[:N]``, ``mps``).
+
+    Only the spelling is checked here: whether CUDA is present is torch's business when the
+    device is first used, so a config written for a GPU machine still validates on a laptop.
+
+    Examples:
+        >>> check_device("device", "cuda:0")
+        >>> check_device("device", "gpu")
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: device='gpu' is not a torch device ('cpu', 'cuda', 'cuda:N', 'mps')
+    """
+    if not (value == "cpu" or value == "mps" or value.startswith("cuda")):
+        raise ConfigError(f"{name}={value!r} is not a torch device ('cpu', 'cuda', 'cuda:N', 'mps')")
+
+
+def _type_ok(value: Any, tp: Any) -> bool:
+    """Whether ``value`` conforms to the annotation ``tp`` (the subset of typing configs use)."""
+    if tp is Any:
+        return True
+    origin = get_origin(tp)
+    if origin in (Union, types.UnionType):
+        return any(_type_ok(value, arg) for arg in get_args(tp))
+    if origin is Literal:
+        return value in get_args(tp)
+    if origin in (tuple, list):
+        if not isinstance(value, origin):
+            return False
+        args = get_args(tp)
+        if not args:
+            return True
+        if origin is tuple and not (len(args) == 2 and args[1] is Ellipsis):
+            return len(value) == len(args) and all(_type_ok(v, a) for v, a in zip(value, args))
+        return all(_type_ok(v, args[0]) for v in value)
+    if origin is dict:
+        if not isinstance(value, dict):
+            return False
+        args = get_args(tp)
+        return not args or all(_type_ok(k, args[0]) and _type_ok(v, args[1]) for k, v in value.items())
+    if tp is type(None):
+        return value is None
+    if tp is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if tp is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if isinstance(tp, type):
+        return isinstance(value, tp)
+    return True
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+@dataclasses.dataclass
+class Config:
+    """Base class of every config: a dataclass that validates itself on construction.
+
+    Subclasses are ``@dataclasses.dataclass`` classes with annotated fields and real defaults
+    (the paper's numbers, cited by table or equation) and override :meth:`check` for ranges.
+
+    Examples:
+        >>> import dataclasses
+        >>> @dataclasses.dataclass
+        ... class OptimCfg(Config):
+        ...     lr: float = 1e-4
+        ...     def check(self):
+        ...         check_range("lr", self.lr, 0.0, low_open=True)
+        >>> OptimCfg(lr=3e-4).lr
+        0.0003
+        >>> OptimCfg.from_dict({"lr": -1.0})
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: OptimCfg: lr=-1.0 is out of range: must be > 0.0
+        >>> OptimCfg.from_dict({"lr": 1e-3, "momentum": 0.9})
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: unknown key 'momentum' in OptimCfg (known: lr)
+    """
+
+    def __post_init__(self) -> None:
+        hints = get_type_hints(type(self))
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            tp = hints.get(f.name, Any)
+            if not _type_ok(value, tp):
+                raise ConfigError(
+                    f"{f.name}={value!r} has type {type(value).__name__}, expected {_type_name(tp)}"
+                )
+            # Promote ints given for float fields so downstream arithmetic and dumps are uniform.
+            if tp is float and isinstance(value, int):
+                object.__setattr__(self, f.name, float(value))
+            if isinstance(value, list) and get_origin(tp) is tuple:
+                object.__setattr__(self, f.name, tuple(value))
+        self.check()
+
+    def check(self) -> None:
+        """Validate value ranges; raise :class:`ConfigError` naming the key. Override in subclasses."""
+
+    @classmethod
+    def from_dict(cls: type[C], data: Mapping[str, Any], *, where: str | None = None) -> C:
+        """Build a config from a (possibly nested) mapping, rejecting unknown keys.
+
+        Nested fields whose annotation is a :class:`Config` subclass are built recursively
+        from sub-mappings; error messages carry the dotted path (``maddpg.actor_lr``).
+
+        Args:
+            data: the mapping, e.g. a table of a TOML recipe.
+            where: the dotted prefix for messages (defaults to the class name).
+        """
+        where = where or cls.__name__
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{where} must be a table/mapping, got {type(data).__name__}")
+        hints = get_type_hints(cls)
+        names = [f.name for f in dataclasses.fields(cls) if f.init]
+        unknown = [k for k in data if k not in names]
+        if unknown:
+            raise ConfigError(f"unknown key {unknown[0]!r} in {where} (known: {', '.join(names)})")
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            tp = hints.get(key)
+            if isinstance(tp, type) and issubclass(tp, Config) and isinstance(value, Mapping):
+                value = tp.from_dict(value, where=f"{where}.{key}")
+            kwargs[key] = value
+        try:
+            return cls(**kwargs)
+        except ConfigError as err:
+            raise ConfigError(f"{where}: {err}") from None
+
+    def to_dict(self) -> dict[str, Any]:
+        """A plain nested dict (TOML/JSON-serializable for the usual field types)."""
+        return dataclasses.asdict(self)
+
+    def replace(self: C, **changes: Any) -> C:
+        """A validated copy with some fields changed; unknown names raise :class:`ConfigError`."""
+        names = {f.name for f in dataclasses.fields(self)}
+        for key in changes:
+            if key not in names:
+                raise ConfigError(
+                    f"unknown key {key!r} in {type(self).__name__} (known: {', '.join(sorted(names))})"
+                )
+        return dataclasses.replace(self, **changes)
+
+
+def load_toml(path: str | Path, cls: type[C]) -> C:
+    """Read a TOML recipe file into a validated config of type ``cls``.
+
+    Args:
+        path: the ``.toml`` file.
+        cls: the top-level :class:`Config` subclass.
+
+    Examples:
+        >>> # cfg = load_toml("recipes/maddpg_train1.toml", RecipeConfig)
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"recipe file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    return cls.from_dict(data, where=path.stem)

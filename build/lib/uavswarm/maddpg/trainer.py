@@ -1,0 +1,590 @@
+"""The MADDPG off-policy loop: collector → replay arm → learner, with logging and checkpoints.
+
+:class:`MADDPGTrainer` turns a :class:`~uavswarm.maddpg.config.RecipeConfig` into a running
+experiment (paper Algorithm 2): a TorchRL :class:`~torchrl.collectors.Collector` (TorchRL
+0.14's name for ``SyncDataCollector``) steps ``num_envs`` parallel battles of one batched
+:class:`~uavswarm.envs.SwarmEnv` with the OU-noisy joint policy; each collected batch of
+``frames_per_batch`` transitions gets its team reward (the Reward-TD rank key) and goes into
+the replay buffer of the recipe's arm (:mod:`~uavswarm.maddpg.replay_factory`);
+``updates_per_batch`` gradient steps of :class:`~uavswarm.maddpg.learner.MADDPGLearner`
+follow, each sending its TD errors back to the sampler with
+``update_tensordict_priority``. Metrics go to a :mod:`torchrl.record.loggers` logger (CSV by
+default; W&B only when selected, imported only then), progress to a tqdm bar, state to
+atomic, code-free checkpoints (:mod:`uavswarm.checkpoint`).
+
+The building blocks :meth:`MADDPGTrainer.collect` and :meth:`MADDPGTrainer.train_step` are
+public so the meta-trainer can drive the same pieces in its own inner loop.
+
+Checkpoints hold networks, target networks, optimisers, noise scales, OU process state,
+the replay buffer (storage, sampler ranks/counts or sum trees, writer cursor), every RNG
+(torch, numpy, Python, the buffer's and the env's generator), the battles in flight
+(``env.battle_state``) and the collector's carried step, and the counters — so a resumed run
+continues exactly where the interrupted one stopped.
+"""
+
+from __future__ import annotations
+
+import collections
+import copy
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.envs import EnvBase, InitTracker, TransformedEnv
+
+from uavswarm.checkpoint import (
+    CheckpointError,
+    CheckpointManager,
+    get_rng_state,
+    set_rng_state,
+    tensordict_from_plain,
+    tensordict_to_plain,
+)
+from uavswarm.maddpg.config import RecipeConfig
+from uavswarm.maddpg.evaluation import EPISODE_KEYS, EvalResult, _base_env, episode_metrics, evaluate
+from uavswarm.maddpg.learner import MADDPGLearner
+from uavswarm.maddpg.replay_factory import make_replay_buffer, stored_transitions
+
+__all__ = ["MADDPGTrainer", "make_logger", "arm_name"]
+
+_CHECKPOINT_VERSION = 1
+
+
+def arm_name(recipe: RecipeConfig) -> str:
+    """The replay arm of a recipe as named in Fig. 8–9 (``rtd+forgetting``, ``per``, ...)."""
+    r = recipe.replay
+    return r.sampler if r.sampler in ("per", "uniform") else f"{r.sampler}+{r.writer}"
+
+
+def make_logger(recipe: RecipeConfig, output_dir: str | Path):
+    """The recipe's :mod:`torchrl.record.loggers` logger writing under ``output_dir``.
+
+    ``csv`` → ``CSVLogger`` (``<output_dir>/scalars/*.csv``); ``wandb`` →
+    ``WandbLogger`` (offline unless ``wandb_mode="online"``; ``wandb`` is imported only here);
+    ``none`` → ``None``.
+
+    Args:
+        recipe: the recipe (its ``[logger]`` table).
+        output_dir: the run folder.
+    """
+    cfg = recipe.logger
+    output_dir = Path(output_dir)
+    exp_name = cfg.exp_name or default_exp_name(recipe)
+    if cfg.backend == "none":
+        return None
+    if cfg.backend == "csv":
+        from torchrl.record.loggers import CSVLogger
+
+        # CSVLogger writes <log_dir>/<exp_name>/scalars: make that the run folder itself.
+        return CSVLogger(exp_name=output_dir.name, log_dir=str(output_dir.parent))
+    try:
+        import wandb  # noqa: F401  (only when asked for)
+    except ImportError:
+        raise ImportError(
+            "logger.backend='wandb' needs the wandb package: pip install 'uavswarm[wandb]' (or use backend='csv')"
+        ) from None
+    from torchrl.record.loggers import WandbLogger
+
+    return WandbLogger(
+        exp_name=exp_name,
+        save_dir=str(output_dir),
+        project=cfg.wandb_project,
+        offline=cfg.wandb_mode == "offline",
+    )
+
+
+def default_exp_name(recipe: RecipeConfig) -> str:
+    """``<name>-<scenario>-seed<seed>``: the run folder name under ``logger.log_dir``."""
+    return f"{recipe.name}-{recipe.train.scenario}-seed{recipe.train.seed}"
+
+
+class MADDPGTrainer:
+    """Train MADDPG on the swarm battle from one recipe.
+
+    Args:
+        recipe: the validated experiment config.
+
+    Keyword Args:
+        device: torch device of env, networks and buffer (default: ``recipe.train.device``).
+        logger: a :mod:`torchrl.record.loggers` ``Logger`` to use instead of the recipe's;
+            ``None`` builds the recipe's (needs ``output_dir`` for ``csv``/``wandb``).
+        output_dir: run folder for logs and ``checkpoints/``; ``None`` = no files at all
+            (no checkpoints, logger only if given).
+        env_fn: ``env_fn(num_envs, seed) -> EnvBase`` builds the training and evaluation
+            envs (default: ``SwarmEnv(recipe.train.scenario, ...)``); the meta-trainer passes
+            one per task. The trainer adds TorchRL's ``InitTracker`` for the OU resets.
+        resume: load the latest checkpoint of ``output_dir`` if there is one.
+
+    Attributes:
+        learner: the :class:`MADDPGLearner` (networks, targets, optimisers, noise).
+        policy: deterministic joint policy (both groups' actions, no noise).
+        exploration_policy: the policy with OU noise, run by the collector.
+        replay_buffer: the recipe's replay arm.
+        collector: the TorchRL collector over the batched env.
+        frames, iterations, episodes: counters (``learner.num_updates`` counts updates).
+
+    Examples:
+        >>> # trainer = MADDPGTrainer(load_recipe("recipes/maddpg_rper_forget.toml"), output_dir="runs/x")
+        >>> # trainer.train()                      # to recipe.train.total_frames
+        >>> # evaluate(trainer.policy, "test-1")   # Table 4 metrics
+    """
+
+    def __init__(
+        self,
+        recipe: RecipeConfig,
+        *,
+        device: str | torch.device | None = None,
+        logger=None,
+        output_dir: str | Path | None = None,
+        env_fn: Callable[[int, int], EnvBase] | None = None,
+        resume: bool = False,
+    ) -> None:
+        if not isinstance(recipe, RecipeConfig):
+            raise TypeError(f"recipe must be a RecipeConfig, got {type(recipe).__name__}")
+        self.recipe = recipe
+        tcfg = recipe.train
+        self.device = torch.device(device if device is not None else tcfg.device)
+        self.output_dir = Path(output_dir) if output_dir is not None else None
+        self._env_fn = env_fn or self._swarm_env_fn
+        torch.manual_seed(tcfg.seed)
+
+        self.env = TransformedEnv(self._env_fn(tcfg.num_envs, tcfg.seed), InitTracker())
+        self.learner = MADDPGLearner.from_env(
+            self.env,
+            maddpg=recipe.maddpg,
+            network=recipe.network,
+            exploration=recipe.exploration,
+            device=self.device,
+        )
+        self.groups = list(self.learner.groups)
+        self._buffer_rng = torch.Generator().manual_seed(tcfg.seed + 1)
+        self.replay_buffer = make_replay_buffer(
+            recipe.replay, batch_size=recipe.maddpg.minibatch_size, device=self.device, generator=self._buffer_rng
+        )
+        # With the policy gate (train.revert_margin) the collector and `policy` act with a copy
+        # of the actors that only a gate evaluation updates (the incumbent, see `gate`); the
+        # learner's own actors are the candidate the gradient steps train.
+        self._acting = None
+        #: the actor state (:meth:`MADDPGLearner.actor_state`) the gate last accepted, whose
+        #: actors `_acting` holds (at first the initial actors); ``None`` without a gate
+        self.incumbent: dict | None = None
+        if tcfg.revert_margin is not None:
+            self._acting = copy.deepcopy(self.learner.actors)
+            self.incumbent = self.learner.actor_state()
+            acting_policy = TensorDictSequential(*self._acting.values())
+            noise_steps = list(self.learner.exploration_policy.module)[1:]  # shared noise state
+            self._acting_policies = (acting_policy, TensorDictSequential(acting_policy, *noise_steps))
+        self.collector = Collector(
+            self.env,
+            self.exploration_policy,
+            frames_per_batch=tcfg.frames_per_batch,
+            total_frames=-1,
+            device=self.device,
+            init_random_frames=tcfg.init_random_frames or None,
+        )
+        self._collector_iter = None
+        self.frames = 0
+        self.iterations = 0
+        self.episodes = 0
+        self._recent = collections.deque(maxlen=100)  # (return, win) of finished battles
+        self._eval_env = None
+        #: the best periodic evaluation so far and its actors (see :meth:`track_best`)
+        self.best: dict | None = None
+        #: how often the ``revert_margin`` gate restored the candidate to the incumbent (see :meth:`gate`)
+        self.reverts = 0
+        if logger is None and self.output_dir is not None:
+            logger = make_logger(recipe, self.output_dir)
+        self.logger = logger
+        self.checkpoints = (
+            CheckpointManager(self.output_dir / "checkpoints", keep=tcfg.keep_checkpoints)
+            if self.output_dir is not None
+            else None
+        )
+        if resume:
+            if self.checkpoints is None:
+                raise ValueError("resume=True needs an output_dir")
+            if self.checkpoints.latest() is not None:
+                self.load_checkpoint(self.checkpoints.latest())
+
+    # ------------------------------------------------------------------ pieces
+    def _swarm_env_fn(self, num_envs: int, seed: int) -> EnvBase:
+        from uavswarm.envs import SwarmEnv
+
+        return SwarmEnv(self.recipe.train.scenario, num_envs=num_envs, device=self.device, seed=seed)
+
+    @property
+    def policy(self):
+        """The deterministic joint policy (writes both groups' actions; no exploration).
+
+        With the policy gate (``train.revert_margin``) it is the incumbent, the policy the
+        last gate evaluation accepted, not the candidate being trained
+        (``trainer.learner.policy``).
+        """
+        return self.learner.policy if self._acting is None else self._acting_policies[0]
+
+    @property
+    def exploration_policy(self):
+        """The OU-noisy joint policy the collector runs (on :attr:`policy`'s actors)."""
+        return self.learner.exploration_policy if self._acting is None else self._acting_policies[1]
+
+    def collect(self, n_frames: int | None = None) -> TensorDictBase:
+        """Collect at least ``n_frames`` transitions with the exploration policy into the buffer.
+
+        Runs whole collector batches (``frames_per_batch`` each; default one), adds the team
+        reward, extends the replay buffer, anneals the OU noise and records the battles that
+        ended (their ``("episode", ...)`` outcomes feed the training metrics).
+
+        Args:
+            n_frames: minimum number of env frames (battle steps) to collect.
+
+        Returns:
+            The stored transitions, flattened to batch ``(frames,)``.
+        """
+        per_batch = self.recipe.train.frames_per_batch
+        n_batches = max(1, math.ceil((n_frames or per_batch) / per_batch))
+        if self._collector_iter is None:
+            self._collector_iter = iter(self.collector)
+        stored = []
+        for _ in range(n_batches):
+            batch = next(self._collector_iter)  # (num_envs, T)
+            flat = batch.reshape(-1)
+            self._record_episodes(flat)
+            m = self.recipe.maddpg
+            data = stored_transitions(batch, self.groups, m.n_step, m.gamma)
+            self.replay_buffer.extend(data)
+            self.frames += flat.numel()
+            self.learner.step_exploration(flat.numel())
+            stored.append(data)
+        return torch.cat(stored) if len(stored) > 1 else stored[0]
+
+    def _record_episodes(self, flat: TensorDictBase) -> None:
+        done = flat.get(("next", "done")).reshape(-1)
+        if not done.any():
+            return
+        ended = flat.get(("next", "episode"))[done]
+        metrics = episode_metrics(ended.select(*EPISODE_KEYS))
+        for r, s in zip(metrics["reward"].tolist(), metrics["success_rate"].tolist()):
+            self._recent.append((r, s))
+        self.episodes += int(done.sum())
+
+    def train_step(self) -> TensorDict:
+        """One gradient step on a sampled minibatch, with TD errors sent back to the sampler.
+
+        Returns:
+            The detached loss scalars of :meth:`MADDPGLearner.update`.
+        """
+        batch = self.replay_buffer.sample()
+        if not self.recipe.maddpg.use_is_weights and "priority_weight" in batch.keys():
+            batch = batch.exclude("priority_weight")
+        out = self.learner.update(batch)
+        self.replay_buffer.update_tensordict_priority(batch)
+        return out
+
+    def ready_to_learn(self) -> bool:
+        """Whether the buffer holds enough transitions for gradient steps (warmup)."""
+        need = max(self.recipe.train.warmup_frames, self.recipe.maddpg.minibatch_size)
+        return len(self.replay_buffer) >= need
+
+    # ------------------------------------------------------------------ loop
+    def train(self, frames: int | None = None, *, progress: bool = True) -> dict[str, float]:
+        """Run the off-policy loop.
+
+        Args:
+            frames: train for this many *more* frames; ``None`` trains until the counter
+                reaches ``recipe.train.total_frames`` (so a resumed run finishes its budget).
+            progress: show a tqdm bar (also needs ``recipe.train.progress_bar``).
+
+        Returns:
+            The last logged metrics of the run.
+        """
+        tcfg = self.recipe.train
+        target = tcfg.total_frames if frames is None else self.frames + int(frames)
+        bar = None
+        if progress and tcfg.progress_bar:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=target, initial=min(self.frames, target), unit="frame", desc=self.recipe.name,
+                       dynamic_ncols=True)
+        last: dict[str, float] = {}
+        try:
+            while self.frames < target:
+                t0 = time.perf_counter()
+                self.collect(tcfg.frames_per_batch)
+                t1 = time.perf_counter()
+                losses = []
+                if self.ready_to_learn():
+                    for _ in range(self.recipe.maddpg.updates_per_batch):
+                        losses.append(self.train_step())
+                t2 = time.perf_counter()
+                self.iterations += 1
+                last = self._iteration_metrics(losses, t1 - t0, t2 - t1)
+                if tcfg.eval_every and self.iterations % tcfg.eval_every == 0:
+                    # the candidate: the learner's own actors (the same as `policy` without a gate)
+                    result = self.evaluate(seed=tcfg.eval_seed, policy=self.learner.policy)
+                    reverted = self.gate(result)
+                    last.update(result.flat("eval/"))
+                    if tcfg.revert_margin is not None:
+                        last["eval/reverted"] = float(reverted)
+                        last["eval/reverts"] = float(self.reverts)
+                        last["eval/actor_lr"] = float(self.learner.actor_optimizer.param_groups[0]["lr"])
+                self._log(last)
+                if bar is not None:
+                    bar.update(min(self.frames, target) - bar.n)
+                    bar.set_postfix(
+                        success=f"{last.get('train/success_rate', float('nan')):.0f}%",
+                        reward=f"{last.get('train/episode_reward', float('nan')):.1f}",
+                        fps=f"{last['time/frames_per_s']:.0f}",
+                    )
+                if self.checkpoints is not None and tcfg.checkpoint_every and self.iterations % tcfg.checkpoint_every == 0:
+                    self.save_checkpoint()
+        finally:
+            if bar is not None:
+                bar.close()
+        if self.checkpoints is not None and tcfg.checkpoint_every:
+            self.save_checkpoint()
+        return last
+
+    def _iteration_metrics(self, losses: list[TensorDict], t_collect: float, t_train: float) -> dict[str, float]:
+        m: dict[str, float] = {
+            "frames": float(self.frames),
+            "updates": float(self.learner.num_updates),
+            "episodes": float(self.episodes),
+            "time/frames_per_s": self.recipe.train.frames_per_batch / max(t_collect, 1e-9),
+            "time/updates_per_s": (len(losses) / t_train) if losses and t_train > 0 else 0.0,
+            "exploration/eps": float(next(iter(self.learner.noises.values())).eps),
+            "replay/size": float(len(self.replay_buffer)),
+        }
+        if self._recent:
+            rewards, wins = zip(*self._recent)
+            m["train/episode_reward"] = sum(rewards) / len(rewards)
+            m["train/success_rate"] = sum(wins) / len(wins)
+        if losses:
+            stacked = torch.stack([l.to_tensordict() for l in losses]).mean()  # noqa: E741
+            for key, value in stacked.items():
+                m[f"loss/{key}"] = float(value)
+        return m
+
+    def _log(self, metrics: dict[str, float]) -> None:
+        if self.logger is None:
+            return
+        for key, value in metrics.items():
+            if key != "frames":
+                self.logger.log_scalar(key, value, step=self.frames)
+
+    def evaluate(self, scenario=None, *, num_battles: int | None = None, seed: int | None = None,
+                 policy=None) -> EvalResult:
+        """Table 4 metrics of the current deterministic policy.
+
+        Args:
+            scenario: ``None`` evaluates on the training env's scenario (through ``env_fn``);
+                a name or ``ScenarioConfig`` evaluates on that scenario's ``SwarmEnv``.
+            num_battles: default ``recipe.train.eval_battles``.
+            seed: default ``recipe.eval.seed``.
+            policy: default :attr:`policy`.
+        """
+        n = num_battles or self.recipe.train.eval_battles
+        seed = self.recipe.eval.seed if seed is None else seed
+        policy = self.policy if policy is None else policy
+        if scenario is not None:
+            return evaluate(policy, scenario, num_battles=n, seed=seed, device=self.device,
+                            num_envs=min(n, 256))
+        if self._eval_env is None or self._eval_env.batch_size[0] != min(n, 256):
+            self._eval_env = self._env_fn(min(n, 256), seed)
+        return evaluate(policy, env=self._eval_env, num_battles=n, seed=seed)
+
+    # ------------------------------------------------------------------ best policy
+    def track_best(self, result: EvalResult) -> bool:
+        """Keep a copy of the actors if ``result`` (an evaluation of the current policy) is the best so far.
+
+        "Best" is the highest success rate, ties broken by mean reward. The periodic
+        evaluations of :meth:`train` call this; so can a user's own evaluation loop.
+
+        Args:
+            result: the current policy's :class:`EvalResult`.
+
+        Returns:
+            Whether the current policy became the best one.
+        """
+        score = (float(result.success_rate.mean), float(result.reward.mean))
+        if self.best is not None and score <= (self.best["success_rate"], self.best["reward"]):
+            return False
+        self.best = {
+            "success_rate": score[0],
+            "reward": score[1],
+            "frames": self.frames,
+            "actors": {g: {k: v.detach().clone() for k, v in a.state_dict().items()} for g, a in self.learner.actors.items()},
+        }
+        return True
+
+    def gate(self, result: EvalResult) -> bool:
+        """:meth:`track_best`, then the ``train.revert_margin`` gate on the candidate.
+
+        ``result`` evaluates the candidate (the learner's actors). Within ``revert_margin``
+        percentage points of the best success rate so far (or above it) the candidate is
+        accepted: it becomes the incumbent, which :attr:`policy` and the collector act with
+        until the next accepted one. Further below, it is rejected and restored to the
+        incumbent: the actors, their target copies and the actor optimizer's state
+        (:meth:`MADDPGLearner.actor_state`); the critics and the replay keep everything
+        learned since. From the first rejection on, the actors step with
+        ``train.gate_actor_lr`` when it is set. The periodic evaluations of :meth:`train`
+        call this. Without a margin (the paper's loop) it only tracks the best policy.
+
+        Args:
+            result: an evaluation of the candidate, ``trainer.learner.policy``.
+
+        Returns:
+            Whether the candidate was rejected (and restored).
+
+        Examples:
+            >>> # rejected = trainer.gate(trainer.evaluate(seed=recipe.train.eval_seed, policy=trainer.learner.policy))
+        """
+        self.track_best(result)
+        if self._acting is None:
+            return False
+        margin = self.recipe.train.revert_margin
+        if float(result.success_rate.mean) >= self.best["success_rate"] - margin:
+            self._set_incumbent(self.learner.actor_state())
+            return False
+        self.learner.load_actor_state(self.incumbent)
+        self.reverts += 1
+        self._apply_gate_actor_lr()
+        return True
+
+    def _apply_gate_actor_lr(self) -> None:
+        """From the gate's first rejection on, step the actors with ``train.gate_actor_lr``.
+
+        Called after every restore, since the restored optimizer state carries the learning
+        rate it was saved with.
+        """
+        lr = self.recipe.train.gate_actor_lr
+        if lr is not None and self.reverts > 0:
+            for group in self.learner.actor_optimizer.param_groups:
+                group["lr"] = lr
+
+    def _set_incumbent(self, state: dict) -> None:
+        """Make ``state`` (an :meth:`MADDPGLearner.actor_state`) the incumbent the trainer acts with."""
+        self.incumbent = state
+        prefix = "actors."
+        self._acting.load_state_dict({k[len(prefix):]: v for k, v in state["modules"].items() if k.startswith(prefix)})
+
+    def best_policy(self):
+        """A noise-free copy of the policy with the actors of the best evaluation (see :meth:`track_best`).
+
+        The periodic evaluations select the policy; evaluate the returned one on a fresh seed
+        (or another scenario) for an unbiased figure. Without any evaluation yet it is a copy
+        of the current policy.
+
+        Examples:
+            >>> # policy = trainer.best_policy(); evaluate(policy, "train-1", seed=777)
+        """
+        policy = copy.deepcopy(self.learner.policy)
+        if self.best is not None:
+            for module, g in zip(policy.module, self.learner.actors):
+                module.load_state_dict(self.best["actors"][g])
+        return policy
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """Everything but the replay buffer, as plain data (``weights_only``-loadable)."""
+        return {
+            "version": _CHECKPOINT_VERSION,
+            "recipe": self.recipe.to_dict(),
+            "learner": self.learner.full_state_dict(),
+            "counters": {"frames": self.frames, "iterations": self.iterations, "episodes": self.episodes,
+                         "reverts": self.reverts},
+            "recent_episodes": [list(x) for x in self._recent],
+            "rng": get_rng_state(),
+            "buffer_rng": self._buffer_rng.get_state(),
+            "collector": {"frames": self.collector._frames, "iter": self.collector._iter},
+            "carrier": tensordict_to_plain(self.collector._carrier),
+            "env": _env_state(self.env),
+            "best": self.best,
+            "incumbent": self.incumbent,
+        }
+
+    def save_checkpoint(self, path: str | Path | None = None) -> Path:
+        """Write a checkpoint atomically (default: ``<output_dir>/checkpoints/ckpt_<frames>``).
+
+        Args:
+            path: a folder of its own for this checkpoint (its parent keeps the ``LATEST``
+                pointer), or ``None`` for the run's checkpoint folder.
+
+        Returns:
+            The published checkpoint folder.
+        """
+        if path is None:
+            if self.checkpoints is None:
+                raise ValueError("save_checkpoint() without a path needs an output_dir")
+            return self.checkpoints.save(self.state_dict(), step=self.frames, buffer=self.replay_buffer)
+        path = Path(path)
+        return CheckpointManager(path.parent, keep=10**9).save(
+            self.state_dict(), step=self.frames, buffer=self.replay_buffer, name=path.name
+        )
+
+    def load_checkpoint(self, path: str | Path) -> None:
+        """Restore a checkpoint written by :meth:`save_checkpoint` (never runs code from it).
+
+        Args:
+            path: the checkpoint folder, or a run's ``checkpoints/`` folder (its latest).
+
+        Raises:
+            CheckpointError: missing/tampered files or a checkpoint of another recipe shape.
+        """
+        path = Path(path)
+        if not (path / "state.pt").is_file() and (path / CheckpointManager.POINTER).is_file():
+            path = CheckpointManager(path).latest()
+        if path is None:
+            raise CheckpointError("no checkpoint to load")
+        mgr = CheckpointManager(path.parent)
+        state = mgr.load(path, map_location=self.device)["state"]
+        if not isinstance(state, dict) or state.get("version") != _CHECKPOINT_VERSION:
+            raise CheckpointError(f"{str(path)!r} is not a MADDPG trainer checkpoint (version {_CHECKPOINT_VERSION})")
+        try:
+            self.learner.load_full_state_dict(state["learner"])
+        except (RuntimeError, KeyError, ValueError) as err:
+            first = (str(err).strip().splitlines() or [type(err).__name__])[-1]
+            raise CheckpointError(f"checkpoint {str(path)!r} does not fit this recipe's networks: {first}") from None
+        mgr.load(path, buffer=self.replay_buffer)
+        self.frames = int(state["counters"]["frames"])
+        self.iterations = int(state["counters"]["iterations"])
+        self.episodes = int(state["counters"]["episodes"])
+        self.reverts = int(state["counters"].get("reverts", 0))
+        self._recent.clear()
+        self._recent.extend(tuple(x) for x in state["recent_episodes"])
+        set_rng_state(state["rng"])
+        self._buffer_rng.set_state(state["buffer_rng"])
+        self.collector._frames = int(state["collector"]["frames"])
+        self.collector._iter = int(state["collector"]["iter"])
+        if state["env"] is not None and _load_env_state(self.env, state["env"]):
+            self.collector._carrier = tensordict_from_plain(state["carrier"], device=self.device)
+        else:
+            self.collector.reset()  # battles in flight cannot be restored: start new ones
+        self._collector_iter = None
+        self.best = state.get("best")
+        if self._acting is not None:
+            self._set_incumbent(state["incumbent"])
+            self._apply_gate_actor_lr()
+
+
+# ---------------------------------------------------------------------------- env state
+def _env_state(env: EnvBase) -> dict | None:
+    """Battles in flight of the env (its ``get_state()``, e.g. ``SwarmEnv``); None otherwise."""
+    base = _base_env(env)
+    # TorchRL's EnvBase has an argument-less set_state() stub; only a get_state() marks the pair.
+    return base.get_state() if hasattr(base, "get_state") else None
+
+
+def _load_env_state(env: EnvBase, state: dict) -> bool:
+    base = _base_env(env)
+    if not hasattr(base, "get_state"):
+        return False
+    try:
+        base.set_state(state)
+    except ValueError:  # another number of battles: start fresh ones
+        return False
+    return True

@@ -1,0 +1,272 @@
+"""Meta-test: start MADDPG from a (meta-)learned initialization ξ on a test scenario (paper §5.2).
+
+The last stage of the meta-learning experiments. :func:`meta_test` builds a plain
+:class:`~uavswarm.maddpg.trainer.MADDPGTrainer` on the test scenario, copies ξ into its actors,
+critics and target networks (:func:`~uavswarm.meta.mw_maddpg.load_initialization`), evaluates
+the cold start, keeps training for a given frame budget (few-shot adaptation; fresh
+optimisers and noise schedule, the same for every method) and evaluates along the way with
+the Table 4 metrics (:func:`uavswarm.maddpg.evaluation.evaluate`). The same function serves
+MW-MADDPG, MAML-MADDPG and the MADDPG baseline (whose ξ is its training-scenario policy), so
+the three are compared under identical adaptation. :func:`pretrain_maddpg` is that baseline's
+training on several training scenarios.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import torch
+
+from uavswarm.maddpg.config import EvalConfig, RecipeConfig, TrainConfig
+from uavswarm.maddpg.evaluation import EvalResult
+from uavswarm.maddpg.trainer import MADDPGTrainer
+from uavswarm.meta.config import MetaRecipeConfig, MetaTestConfig
+from uavswarm.meta.mw_maddpg import initialization_state, load_initialization
+from uavswarm.scenario import ScenarioConfig, scenario_config
+
+__all__ = ["MetaTestResult", "meta_test", "maddpg_recipe_for", "pretrain_maddpg"]
+
+
+@dataclasses.dataclass
+class MetaTestResult:
+    """Outcome of one meta-test run.
+
+    Attributes:
+        scenario: the test scenario.
+        frames: adaptation frames actually spent.
+        before: Table 4 metrics of ξ itself (cold start, no adaptation).
+        after: Table 4 metrics after the adaptation budget.
+        curve: ``[(frames, EvalResult)]`` from 0 to ``frames`` (the reward / success curves).
+        trainer: the adapted :class:`MADDPGTrainer` (its ``policy`` plays the adapted battle).
+    """
+
+    scenario: str
+    frames: int
+    before: EvalResult
+    after: EvalResult
+    curve: list[tuple[int, EvalResult]]
+    trainer: Any = dataclasses.field(repr=False, default=None)
+
+    def summary(self) -> dict[str, Any]:
+        """Plain data (JSON-serializable): means and stds before/after, and the curve."""
+        return {
+            "scenario": self.scenario,
+            "frames": self.frames,
+            "before": self.before.as_dict(),
+            "after": self.after.as_dict(),
+            "curve": [(f, r.as_dict()) for f, r in self.curve],
+        }
+
+
+def _scenario(recipe, name: str, max_steps: int | None) -> ScenarioConfig:
+    if max_steps is None and isinstance(recipe, MetaRecipeConfig):
+        max_steps = recipe.max_steps
+    return scenario_config(name, **({} if max_steps is None else {"max_steps": max_steps}))
+
+
+def _env_fn(scenario: ScenarioConfig, device: str):
+    def env_fn(num_envs: int, seed: int):
+        from uavswarm.envs import SwarmEnv
+
+        return SwarmEnv(scenario, num_envs=num_envs, device=device, seed=seed)
+
+    return env_fn
+
+
+def maddpg_recipe_for(
+    recipe: MetaRecipeConfig | RecipeConfig,
+    scenario: str,
+    *,
+    frames: int,
+    seed: int,
+    device: str,
+    test: MetaTestConfig | None = None,
+    progress: bool = False,
+) -> RecipeConfig:
+    """The :class:`RecipeConfig` of a MADDPG run on ``scenario`` with ``recipe``'s MADDPG settings.
+
+    Args:
+        recipe: a meta recipe (its ``[maddpg]``, ``[network]``, ``[exploration]``,
+            ``[replay]``, ``[logger]`` tables are used) or a MADDPG recipe (all tables but
+            ``[train]``'s scenario/budget/seed/device/evaluation, and with the evaluations the
+            policy gate, are kept).
+        scenario: the scenario to train on.
+        frames: the frame budget (``train.total_frames``).
+        seed: the run's seed.
+        device: torch device.
+        test: collector sizes and evaluation settings (default: ``recipe.meta_test`` for a
+            meta recipe, the MADDPG recipe's own ``[train]`` sizes and ``[eval]`` otherwise).
+        progress: tqdm bar of the MADDPG loop.
+    """
+    if test is None and isinstance(recipe, RecipeConfig):
+        # A MADDPG recipe keeps its own collector sizes and evaluation settings; the run has no
+        # periodic evaluations, hence no policy gate either.
+        train = recipe.train.replace(
+            scenario=scenario, total_frames=max(frames, 1), seed=seed, device=device,
+            eval_every=0, revert_margin=None, gate_actor_lr=None, checkpoint_every=0, progress_bar=progress,
+        )
+        eval_cfg = recipe.eval.replace(scenarios=(scenario,))
+    else:
+        test = test if test is not None else recipe.meta_test
+        train = TrainConfig(
+            scenario=scenario,
+            num_envs=test.num_envs,
+            frames_per_batch=test.frames_per_batch,
+            total_frames=max(frames, 1),
+            warmup_frames=test.warmup_frames,
+            device=device,
+            seed=seed,
+            eval_every=0,
+            eval_battles=test.eval_battles,
+            checkpoint_every=0,
+            progress_bar=progress,
+        )
+        eval_cfg = EvalConfig(scenarios=(scenario,), battles=test.eval_battles, seed=test.eval_seed)
+    tables = {name: getattr(recipe, name) for name in ("maddpg", "network", "exploration", "replay", "logger")}
+    return RecipeConfig(
+        name=f"{recipe.name}-{scenario}",
+        description=recipe.description,
+        train=train,
+        eval=eval_cfg,
+        **tables,
+    )
+
+
+def meta_test(
+    initialization: Mapping | str | Path | None,
+    recipe: MetaRecipeConfig | RecipeConfig,
+    scenario: str,
+    *,
+    frames: int | None = None,
+    seed: int = 0,
+    device: str | torch.device | None = None,
+    logger: Any | None = None,
+    test: MetaTestConfig | None = None,
+    max_steps: int | None = None,
+    progress: bool = False,
+) -> MetaTestResult:
+    """Evaluate ξ on ``scenario``, adapt it by MADDPG training for ``frames``, evaluate again.
+
+    Args:
+        initialization: ξ (:func:`~uavswarm.meta.mw_maddpg.initialization_state` output or an
+            ``xi.pt`` file); ``None`` starts from a fresh random initialization.
+        recipe: supplies the MADDPG settings and, for a meta recipe, ``[meta_test]``.
+        scenario: the test scenario.
+        frames: adaptation budget (default ``test.frames``); 0 = zero-shot.
+        seed: seed of the adaptation run (the evaluation seed is ``test.eval_seed``).
+        device: torch device (default: the recipe's).
+        logger: a torchrl logger for the adaptation run (metrics under its usual names).
+        test: the :class:`MetaTestConfig` (default ``recipe.meta_test``).
+        max_steps: battle length override (default: a meta recipe's ``max_steps``; ``None``
+            keeps the scenario's).
+        progress: tqdm bar over the adaptation frames.
+
+    Returns:
+        a :class:`MetaTestResult`.
+
+    Examples:
+        >>> # res = meta_test("runs/mw_maddpg-seed0/xi.pt", recipe, "test-1", frames=20_000)
+        >>> # print(res.before.success_rate, "->", res.after.success_rate)
+    """
+    given_test = test
+    if test is None:
+        test = recipe.meta_test if isinstance(recipe, MetaRecipeConfig) else MetaTestConfig()
+    frames = test.frames if frames is None else int(frames)
+    if frames < 0:
+        raise ValueError(f"frames={frames} must be >= 0")
+    if device is None:
+        device = recipe.meta_train.device if isinstance(recipe, MetaRecipeConfig) else recipe.train.device
+    device = str(device)
+    mrecipe = maddpg_recipe_for(recipe, scenario, frames=frames, seed=seed, device=device, test=given_test)
+    scenario_cfg = _scenario(recipe, scenario, max_steps)
+    trainer = MADDPGTrainer(mrecipe, device=device, logger=logger, output_dir=None, env_fn=_env_fn(scenario_cfg, device))
+    if initialization is not None:
+        load_initialization(trainer.learner, initialization)
+
+    def evaluation() -> EvalResult:
+        return trainer.evaluate(scenario_cfg, num_battles=test.eval_battles, seed=test.eval_seed)
+
+    curve = [(0, evaluation())]
+    per_batch = mrecipe.train.frames_per_batch
+    chunk = per_batch * (test.eval_every or max(1, -(-frames // per_batch)))
+    bar = None
+    if progress and frames > 0:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=frames, unit="frame", desc=f"meta-test {scenario}", leave=False)
+    while trainer.frames < frames:
+        start = trainer.frames
+        trainer.train(min(chunk, frames - trainer.frames), progress=False)
+        curve.append((trainer.frames, evaluation()))
+        if bar is not None:
+            bar.update(trainer.frames - start)
+    if bar is not None:
+        bar.close()
+    return MetaTestResult(
+        scenario=scenario, frames=trainer.frames, before=curve[0][1], after=curve[-1][1], curve=curve, trainer=trainer
+    )
+
+
+def pretrain_maddpg(
+    recipe: MetaRecipeConfig | RecipeConfig,
+    scenarios: Sequence[str] = ("train-1", "train-2"),
+    *,
+    frames: int,
+    seed: int = 0,
+    device: str | torch.device | None = None,
+    logger: Any | None = None,
+    switch_every: int | None = None,
+    max_steps: int | None = None,
+    progress: bool = False,
+) -> tuple[dict, MADDPGTrainer]:
+    """The MADDPG baseline: no meta-training, plain MADDPG on the training scenarios.
+
+    One :class:`MADDPGTrainer`, one replay buffer; the env's scenario cycles through
+    ``scenarios`` every ``switch_every`` frames (battles in flight finish on their layout,
+    new battles start on the next scenario), so the policy is trained on all of them.
+
+    Args:
+        recipe: supplies the MADDPG settings (and collector sizes through ``meta_test``).
+        scenarios: the training scenarios.
+        frames: the training budget (e.g. the meta-training frames of the meta methods).
+        seed: the run's seed.
+        device: torch device.
+        logger: a torchrl logger.
+        switch_every: frames between scenario switches (default: two collector batches).
+        max_steps: battle length override (default: a meta recipe's ``max_steps``).
+        progress: tqdm bar.
+
+    Returns:
+        ``(ξ, trainer)`` with ξ as :func:`initialization_state` output.
+    """
+    if not scenarios:
+        raise ValueError("scenarios must name at least one training scenario")
+    if device is None:
+        device = recipe.meta_train.device if isinstance(recipe, MetaRecipeConfig) else recipe.train.device
+    device = str(device)
+    mrecipe = maddpg_recipe_for(recipe, scenarios[0], frames=frames, seed=seed, device=device)
+    configs = [_scenario(recipe, name, max_steps) for name in scenarios]
+    trainer = MADDPGTrainer(mrecipe, device=device, logger=logger, output_dir=None, env_fn=_env_fn(configs[0], device))
+    per_batch = mrecipe.train.frames_per_batch
+    switch_every = switch_every or 2 * per_batch
+    base = trainer.env
+    while hasattr(base, "base_env"):
+        base = base.base_env
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=frames, unit="frame", desc="maddpg " + "+".join(scenarios), leave=False)
+    k = 0
+    while trainer.frames < frames:
+        base.set_scenario(configs[k % len(configs)])
+        start = trainer.frames
+        trainer.train(min(switch_every, frames - trainer.frames), progress=False)
+        k += 1
+        if bar is not None:
+            bar.update(trainer.frames - start)
+    if bar is not None:
+        bar.close()
+    return initialization_state(trainer.learner), trainer

@@ -1,0 +1,195 @@
+"""An optional C kernel for the observations on CPU, compiled on first use and cached.
+
+:func:`uavswarm.scenario.observe_and_state` is the step's largest single part: at 4096 battles
+PyTorch builds the ``(B, 7, 87)`` observations from a hundred small tensor ops over tiny
+trailing dimensions (≈ 40 % of a pure battle step on one CPU thread). This module compiles
+``native_observe.c``, the same computation in one pass over the battles, with the system's C
+compiler (``cc``, or ``$CC``) into ``$XDG_CACHE_HOME/uavswarm`` (default ``~/.cache/uavswarm``)
+the first time it is needed, loads it with :mod:`ctypes` and calls it with the tensors' data
+pointers. Its results are bit for bit those of the PyTorch reference
+(``tests/scenario/test_native.py`` compares the two on many random states).
+
+It is used for CPU tensors of the state's dtypes when it builds; else, and with the environment
+variable ``UAVSWARM_NATIVE=0``, the PyTorch code runs (on CUDA always). No other part of the
+package needs a compiler.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shlex
+import shutil
+import subprocess
+import tempfile
+import threading
+import warnings
+from pathlib import Path
+
+import torch
+
+__all__ = ["available", "native_observe_and_state", "build_error"]
+
+_SOURCE = Path(__file__).with_name("native_observe.c")
+_FLAGS = ("-O3", "-shared", "-fPIC", "-ffp-contract=off", "-fno-math-errno", "-std=c99")
+_lock = threading.Lock()
+_lib: ctypes.CDLL | None = None
+_error: str | None = None
+_tried = False
+
+
+class _Params(ctypes.Structure):
+    _fields_ = [
+        ("scale", ctypes.c_float), ("inv_v_max", ctypes.c_float), ("inv_arm", ctypes.c_float),
+        ("inv_atg", ctypes.c_float), ("inv_max_steps", ctypes.c_float), ("inv_salvo", ctypes.c_float),
+        ("sam_missiles", ctypes.c_float), ("slots", ctypes.c_float), ("n_slots", ctypes.c_int64),
+    ]
+
+
+_INPUTS = (
+    "pos", "cos_h", "sin_h", "speed", "last", "alive", "arm", "atg", "step", "cp_pos", "ap_pos",
+    "cp_destroyed", "ap_destroyed", "fu_pos", "radar_on", "radar_destroyed", "known", "alerted",
+    "sam_left", "sam_launched", "missile_active", "uav_range",
+)
+
+
+class _Inputs(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_void_p) for name in _INPUTS]
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(root) / "uavswarm"
+
+
+def _build() -> ctypes.CDLL:
+    """Compile (unless cached) and load the kernel; raises ``RuntimeError`` with the reason."""
+    source = _SOURCE.read_bytes()
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if not cc:
+        raise RuntimeError("no C compiler found (set CC or install cc)")
+    command = [*shlex.split(cc), *_FLAGS]  # CC may carry flags of its own ("gcc -m64")
+    tag = hashlib.sha256(source + " ".join(command).encode()).hexdigest()[:16]
+    target = _cache_dir() / f"native_observe-{tag}.so"
+    if not target.exists():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        # compiled to a temporary name and renamed: concurrent processes never load a partial file
+        fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+        os.close(fd)
+        try:
+            done = subprocess.run([*command, str(_SOURCE), "-o", tmp, "-lm"], capture_output=True, text=True)
+            if done.returncode != 0:
+                raise RuntimeError(f"{cc} failed: {done.stderr.strip()[:500]}")
+            os.replace(tmp, target)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    lib = ctypes.CDLL(str(target))
+    fn = lib.uavswarm_observe
+    fn.argtypes = [ctypes.POINTER(_Inputs), ctypes.POINTER(_Params), ctypes.c_int64, ctypes.c_int64,
+                   ctypes.c_void_p, ctypes.c_void_p]
+    fn.restype = None
+    return lib
+
+
+def _load() -> ctypes.CDLL | None:
+    global _lib, _error, _tried
+    if _tried:
+        return _lib
+    with _lock:
+        if not _tried:
+            try:
+                _lib = _build()
+            except (OSError, RuntimeError) as exc:
+                _error = str(exc)
+                warnings.warn(f"uavswarm: the C observation kernel is unavailable, using PyTorch ({_error})",
+                              RuntimeWarning, stacklevel=3)
+            _tried = True
+    return _lib
+
+
+def enabled() -> bool:
+    """Whether ``UAVSWARM_NATIVE`` allows the kernel (anything but ``0``, ``false``, ``no``, ``off``)."""
+    return os.environ.get("UAVSWARM_NATIVE", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def available() -> bool:
+    """Whether the C kernel is enabled and built (building it now if it was not tried yet).
+
+    Examples:
+        >>> isinstance(available(), bool)
+        True
+    """
+    return enabled() and _load() is not None
+
+
+def build_error() -> str | None:
+    """Why the kernel could not be built (``None`` if it was, or was not tried yet)."""
+    return _error
+
+
+_F32, _I64, _BOOL = torch.float32, torch.int64, torch.bool
+# (kernel input, BattleState field or None, dtype)
+_FIELDS = (
+    ("pos", "uav_pos", _F32), ("cos_h", None, _F32), ("sin_h", None, _F32), ("speed", "uav_speed", _F32),
+    ("last", "uav_last_action", _F32), ("alive", "uav_alive", _BOOL), ("arm", "arm_left", _I64),
+    ("atg", "atg_left", _I64), ("step", "step", _I64), ("cp_pos", "command_post_pos", _F32),
+    ("ap_pos", "airport_pos", _F32), ("cp_destroyed", "command_post_destroyed", _BOOL),
+    ("ap_destroyed", "airport_destroyed", _BOOL), ("fu_pos", "fire_unit_pos", _F32),
+    ("radar_on", "radar_on", _BOOL), ("radar_destroyed", "radar_destroyed", _BOOL),
+    ("known", "fire_unit_known", _BOOL), ("alerted", "fire_unit_alerted", _BOOL),
+    ("sam_left", "sam_left", _I64), ("sam_launched", "sam_launched", _I64),
+    ("missile_active", "missile_active", _BOOL), ("uav_range", None, _F32),
+)
+assert tuple(name for name, _, _ in _FIELDS) == _INPUTS
+def _params(cfg, n_slots: int) -> _Params:
+    return _Params(
+        scale=1.0 / cfg.map_size, inv_v_max=1.0 / cfg.v_max, inv_arm=1.0 / max(cfg.arm_per_uav, 1),
+        inv_atg=1.0 / max(cfg.atg_per_uav, 1), inv_max_steps=1.0 / cfg.max_steps,
+        inv_salvo=1.0 / cfg.salvo_max, sam_missiles=max(cfg.sam_missiles, 1), slots=n_slots, n_slots=n_slots,
+    )
+
+
+def native_observe_and_state(state, const, cos_h: torch.Tensor, sin_h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The observations ``(B, U, OBS_DIM)`` and global state ``(B, STATE_DIM)`` from the C kernel.
+
+    Returns ``None`` (the caller then runs the PyTorch code) when the kernel is disabled or
+    not built, or when a tensor is not on the CPU or not of the state's usual dtype.
+
+    Args:
+        state: the :class:`~uavswarm.scenario.BattleState`.
+        const: its :class:`~uavswarm.scenario.BattleConstants`.
+        cos_h, sin_h: ``torch.cos`` and ``torch.sin`` of ``state.uav_heading`` (PyTorch's values).
+
+    Examples:
+        >>> from uavswarm.scenario import BattleConstants, ScenarioConfig, initial_state
+        >>> const = BattleConstants.from_config(ScenarioConfig())
+        >>> s = initial_state(const, 2)
+        >>> out = native_observe_and_state(s, const, s.uav_heading.cos(), s.uav_heading.sin())
+        >>> out is None or (tuple(out[0].shape), tuple(out[1].shape)) == ((2, 7, 87), (2, 87))
+        True
+    """
+    if not enabled() or state.uav_pos.device.type != "cpu":
+        return None
+    lib = _load()
+    if lib is None:
+        return None
+    fields = state._tensordict._tensordict  # the tensorclass's raw field dict (no per-field wrapping)
+    extra = {"cos_h": cos_h, "sin_h": sin_h, "uav_range": const.uav_range}
+    keep = []  # every tensor whose pointer is passed stays referenced through the call
+    for name, field, dtype in _FIELDS:
+        t = extra[name] if field is None else fields[field]
+        if t.dtype != dtype or t.device.type != "cpu":
+            return None
+        keep.append(t if t.is_contiguous() else t.contiguous())
+    from uavswarm.scenario.observe import OBS_DIM, STATE_DIM  # observe imports this module
+
+    pos, active = keep[0], keep[-2]
+    b = pos.shape[0]
+    obs = torch.empty((b, pos.shape[1], OBS_DIM))
+    gstate = torch.empty((b, STATE_DIM))
+    inputs = _Inputs(*(t.data_ptr() for t in keep))
+    params = _params(const.cfg, active.shape[-1])
+    lib.uavswarm_observe(ctypes.byref(inputs), ctypes.byref(params), 0, b, obs.data_ptr(), gstate.data_ptr())
+    return obs, gstate
