@@ -23,6 +23,10 @@ battles: >= 1,000,000 agent-steps/s and ratio >= 1.
 The process first calls :func:`uavswarm.envs.retain_freed_memory` (glibc keeps freed blocks
 for reuse, so the 10 MB observation tensors of large batches stop page-faulting); both
 environments run under it. ``--no-retain-memory`` keeps glibc's defaults, for comparison.
+
+On CPU SwarmEnv's observations come from the C kernel of :mod:`uavswarm.scenario.native`
+(the header says so); ``UAVSWARM_NATIVE=0 python benchmarks/env_throughput.py`` times the
+PyTorch-only path.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from tqdm import tqdm
 
 from uavswarm.config import Config, ConfigError, check_choice, check_range
 from uavswarm.envs import SwarmEnv, retain_freed_memory
-from uavswarm.scenario import N_ATTACK, N_TARGETS, N_UAV, battle_step, n_random, observe_and_state
+from uavswarm.scenario import N_ATTACK, N_TARGETS, N_UAV, battle_step, n_random, native, observe_and_state
 
 
 @dataclasses.dataclass
@@ -180,6 +184,15 @@ def round_ratios(ours: list[float], ref: list[float]) -> tuple[float, float, flo
     return statistics.median(ratios), ratios[0], ratios[-1]
 
 
+def _observation_path(device: str) -> str:
+    """Which code builds SwarmEnv's observations on ``device`` (for the table's header)."""
+    if torch.device(device).type != "cpu":
+        return "PyTorch"
+    if not native.enabled():
+        return "PyTorch (UAVSWARM_NATIVE=0)"
+    return "C kernel" if native.available() else f"PyTorch (C kernel not built: {native.build_error()})"
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     """Parse arguments, time every batch size, print the Markdown table and return its rows."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -220,7 +233,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
           f"torch threads={torch.get_num_threads()}, random actions, agent-steps per {cfg.clock}-clock second "
           f"(best of {cfg.repeats} interleaved rounds; ratio: median of the rounds' ratios [least, largest]), "
           f"retain_freed_memory: "
-          f"{'not called' if retained is None else ('on' if retained else 'unavailable (not glibc)')}\n")
+          f"{'not called' if retained is None else ('on' if retained else 'unavailable (not glibc)')}, "
+          f"observations: {_observation_path(cfg.device)}\n")
     print("| battles | SwarmEnv (TorchRL) | battle_step only | VMAS simple_spread (TorchRL) | ratio ours/VMAS |")
     print("|---:|---:|---:|---:|---:|")
     for r in rows:

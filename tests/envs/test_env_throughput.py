@@ -13,6 +13,7 @@ def test_tiny_run_prints_its_table(capsys):
     assert all(r["ours"] > 0 and r["pure"] > 0 for r in rows)
     out = capsys.readouterr().out
     assert "retain_freed_memory: not called" in out
+    assert "observations: C kernel" in out or "observations: PyTorch (C kernel not built" in out
     assert out.count("\n| 3 |") == 1 and "| battles | SwarmEnv (TorchRL) |" in out
 
 
@@ -45,3 +46,10 @@ def test_bad_settings_stop_before_work(argv, capsys):
         bench.main(argv + ["--no-vmas"])
     assert err.value.code == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_header_names_the_observation_path(monkeypatch):
+    bench = load_script("benchmarks/env_throughput.py")
+    assert bench._observation_path("meta") == "PyTorch"
+    monkeypatch.setenv("UAVSWARM_NATIVE", "0")
+    assert bench._observation_path("cpu") == "PyTorch (UAVSWARM_NATIVE=0)"

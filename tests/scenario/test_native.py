@@ -106,10 +106,22 @@ def test_native_copes_with_non_contiguous_fields(const):
 
 
 @needs_kernel
-def test_native_declines_other_dtypes(const):
+def test_native_declines_other_dtypes_and_shapes(const):
+    def declined(state, cos=None):
+        h = state.uav_heading
+        return native.native_observe_and_state(state, const, h.cos() if cos is None else cos, h.sin()) is None
+
     state = initial_state(const, 2)
+    assert not declined(state)
     state.uav_pos = state.uav_pos.double()
-    assert native.native_observe_and_state(state, const, state.uav_heading.cos(), state.uav_heading.sin()) is None
+    assert declined(state)
+    state = initial_state(const, 2)
+    assert declined(state, cos=state.uav_heading.cos()[:1])  # a wrong batch
+    state = initial_state(const, 2)
+    state.step = state.step.int()
+    assert declined(state)
+    wide = initial_state(const, 6).reshape(2, 3)  # two batch dimensions: the kernel reads one
+    assert native.native_observe_and_state(wide, const, wide.uav_heading.cos(), wide.uav_heading.sin()) is None
 
 
 def test_disabled_by_environment_variable(monkeypatch, const):

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["available", "native_observe_and_state", "build_error"]
+__all__ = ["available", "enabled", "build_error", "native_observe_and_state"]
 
 _SOURCE = Path(__file__).with_name("native_observe.c")
 _FLAGS = ("-O3", "-shared", "-fPIC", "-ffp-contract=off", "-fno-math-errno", "-std=c99")
@@ -130,19 +130,22 @@ def build_error() -> str | None:
 
 
 _F32, _I64, _BOOL = torch.float32, torch.int64, torch.bool
-# (kernel input, BattleState field or None, dtype)
+# (kernel input, BattleState field or None, dtype, shape: "B" battles, "S" missile slots, U = 7,
+# F = 3). The kernel reads these sizes blindly, so every tensor is checked against them first.
+_U, _F, _A = 7, 3, 3
 _FIELDS = (
-    ("pos", "uav_pos", _F32), ("cos_h", None, _F32), ("sin_h", None, _F32), ("speed", "uav_speed", _F32),
-    ("last", "uav_last_action", _F32), ("alive", "uav_alive", _BOOL), ("arm", "arm_left", _I64),
-    ("atg", "atg_left", _I64), ("step", "step", _I64), ("cp_pos", "command_post_pos", _F32),
-    ("ap_pos", "airport_pos", _F32), ("cp_destroyed", "command_post_destroyed", _BOOL),
-    ("ap_destroyed", "airport_destroyed", _BOOL), ("fu_pos", "fire_unit_pos", _F32),
-    ("radar_on", "radar_on", _BOOL), ("radar_destroyed", "radar_destroyed", _BOOL),
-    ("known", "fire_unit_known", _BOOL), ("alerted", "fire_unit_alerted", _BOOL),
-    ("sam_left", "sam_left", _I64), ("sam_launched", "sam_launched", _I64),
-    ("missile_active", "missile_active", _BOOL), ("uav_range", None, _F32),
+    ("pos", "uav_pos", _F32, ("B", _U, 2)), ("cos_h", None, _F32, ("B", _U)), ("sin_h", None, _F32, ("B", _U)),
+    ("speed", "uav_speed", _F32, ("B", _U)), ("last", "uav_last_action", _F32, ("B", _U, 3)),
+    ("alive", "uav_alive", _BOOL, ("B", _U)), ("arm", "arm_left", _I64, ("B", _A)), ("atg", "atg_left", _I64, ("B", _A)),
+    ("step", "step", _I64, ("B",)), ("cp_pos", "command_post_pos", _F32, ("B", 2)),
+    ("ap_pos", "airport_pos", _F32, ("B", 2)), ("cp_destroyed", "command_post_destroyed", _BOOL, ("B",)),
+    ("ap_destroyed", "airport_destroyed", _BOOL, ("B",)), ("fu_pos", "fire_unit_pos", _F32, ("B", _F, 2)),
+    ("radar_on", "radar_on", _BOOL, ("B", _F)), ("radar_destroyed", "radar_destroyed", _BOOL, ("B", _F)),
+    ("known", "fire_unit_known", _BOOL, ("B", _F)), ("alerted", "fire_unit_alerted", _BOOL, ("B", _F)),
+    ("sam_left", "sam_left", _I64, ("B", _F)), ("sam_launched", "sam_launched", _I64, ("B", _F)),
+    ("missile_active", "missile_active", _BOOL, ("B", _F, "S")), ("uav_range", None, _F32, (_U,)),
 )
-assert tuple(name for name, _, _ in _FIELDS) == _INPUTS
+assert tuple(row[0] for row in _FIELDS) == _INPUTS
 def _params(cfg, n_slots: int) -> _Params:
     return _Params(
         scale=1.0 / cfg.map_size, inv_v_max=1.0 / cfg.v_max, inv_arm=1.0 / max(cfg.arm_per_uav, 1),
@@ -155,7 +158,8 @@ def native_observe_and_state(state, const, cos_h: torch.Tensor, sin_h: torch.Ten
     """The observations ``(B, U, OBS_DIM)`` and global state ``(B, STATE_DIM)`` from the C kernel.
 
     Returns ``None`` (the caller then runs the PyTorch code) when the kernel is disabled or
-    not built, or when a tensor is not on the CPU or not of the state's usual dtype.
+    not built, or when a tensor is not on the CPU or not of the state's usual dtype and shape
+    (one batch dimension, 7 UAVs, 3 fire units).
 
     Args:
         state: the :class:`~uavswarm.scenario.BattleState`.
@@ -177,19 +181,22 @@ def native_observe_and_state(state, const, cos_h: torch.Tensor, sin_h: torch.Ten
         return None
     fields = state._tensordict._tensordict  # the tensorclass's raw field dict (no per-field wrapping)
     extra = {"cos_h": cos_h, "sin_h": sin_h, "uav_range": const.uav_range}
+    pos, active = fields["uav_pos"], fields["missile_active"]
+    if pos.dim() != 3 or active.dim() != 3:
+        return None
+    sizes = {"B": pos.shape[0], "S": active.shape[-1]}
     keep = []  # every tensor whose pointer is passed stays referenced through the call
-    for name, field, dtype in _FIELDS:
+    for name, field, dtype, shape in _FIELDS:
         t = extra[name] if field is None else fields[field]
-        if t.dtype != dtype or t.device.type != "cpu":
+        if t.dtype != dtype or t.device.type != "cpu" or t.shape != tuple(sizes.get(n, n) for n in shape):
             return None
         keep.append(t if t.is_contiguous() else t.contiguous())
     from uavswarm.scenario.observe import OBS_DIM, STATE_DIM  # observe imports this module
 
-    pos, active = keep[0], keep[-2]
-    b = pos.shape[0]
-    obs = torch.empty((b, pos.shape[1], OBS_DIM))
+    b = sizes["B"]
+    obs = torch.empty((b, _U, OBS_DIM))
     gstate = torch.empty((b, STATE_DIM))
     inputs = _Inputs(*(t.data_ptr() for t in keep))
-    params = _params(const.cfg, active.shape[-1])
+    params = _params(const.cfg, sizes["S"])
     lib.uavswarm_observe(ctypes.byref(inputs), ctypes.byref(params), 0, b, obs.data_ptr(), gstate.data_ptr())
     return obs, gstate
