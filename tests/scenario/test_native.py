@@ -120,6 +120,9 @@ def test_native_declines_other_dtypes_and_shapes(const):
     state = initial_state(const, 2)
     state.step = state.step.int()
     assert declined(state)
+    state = initial_state(const, 2)
+    state.uav_pos = state.uav_pos.requires_grad_()
+    assert declined(state)  # gradients flow through the PyTorch path only
     wide = initial_state(const, 6).reshape(2, 3)  # two batch dimensions: the kernel reads one
     assert native.native_observe_and_state(wide, const, wide.uav_heading.cos(), wide.uav_heading.sin()) is None
 

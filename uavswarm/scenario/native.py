@@ -159,7 +159,8 @@ def native_observe_and_state(state, const, cos_h: torch.Tensor, sin_h: torch.Ten
 
     Returns ``None`` (the caller then runs the PyTorch code) when the kernel is disabled or
     not built, or when a tensor is not on the CPU or not of the state's usual dtype and shape
-    (one batch dimension, 7 UAVs, 3 fire units).
+    (one batch dimension, 7 UAVs, 3 fire units), or when one requires grad (the kernel is not
+    differentiable; PyTorch's ops are).
 
     Args:
         state: the :class:`~uavswarm.scenario.BattleState`.
@@ -188,7 +189,8 @@ def native_observe_and_state(state, const, cos_h: torch.Tensor, sin_h: torch.Ten
     keep = []  # every tensor whose pointer is passed stays referenced through the call
     for name, field, dtype, shape in _FIELDS:
         t = extra[name] if field is None else fields[field]
-        if t.dtype != dtype or t.device.type != "cpu" or t.shape != tuple(sizes.get(n, n) for n in shape):
+        if (t.dtype != dtype or t.device.type != "cpu" or t.requires_grad
+                or t.shape != tuple(sizes.get(n, n) for n in shape)):
             return None
         keep.append(t if t.is_contiguous() else t.contiguous())
     from uavswarm.scenario.observe import OBS_DIM, STATE_DIM  # observe imports this module

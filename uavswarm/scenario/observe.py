@@ -30,6 +30,7 @@ from __future__ import annotations
 import torch
 
 from uavswarm.scenario.config import N_DETECT, N_FIRE_UNITS, N_UAV
+from uavswarm.scenario.native import available as native_available
 from uavswarm.scenario.native import native_observe_and_state
 from uavswarm.scenario.ops import float_mask, stack_last
 from uavswarm.scenario.state import BattleConstants, BattleState
@@ -73,7 +74,7 @@ def observe_and_state(state: BattleState, const: BattleConstants) -> tuple[torch
         >>> obs.shape, gstate.shape
         (torch.Size([2, 7, 87]), torch.Size([2, 87]))
     """
-    if state.uav_pos.device.type == "cpu":
+    if state.uav_pos.device.type == "cpu" and native_available():
         heading = state.uav_heading
         out = native_observe_and_state(state, const, torch.cos(heading), torch.sin(heading))
         if out is not None:
