@@ -164,6 +164,26 @@ def test_build_compiles_once_into_the_cache(monkeypatch, tmp_path):
     assert built.stat().st_mtime_ns == stamp and len(list((tmp_path / "uavswarm").iterdir())) == 1
 
 
+def test_build_falls_back_to_the_temporary_directory(monkeypatch, tmp_path):
+    if not (os.environ.get("CC") or shutil.which("cc")):
+        pytest.skip("no C compiler")
+    cache, tmp = tmp_path / "cache", tmp_path / "tmp"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(cache))
+    monkeypatch.setattr(native.tempfile, "gettempdir", lambda: str(tmp))
+    compile_ = native._compile
+
+    def read_only_cache(command, target):  # what a read-only ~/.cache does (root is not stopped by modes)
+        if cache in target.parents:
+            raise PermissionError(13, "Permission denied", str(target.parent))
+        compile_(command, target)
+
+    monkeypatch.setattr(native, "_compile", read_only_cache)
+    native._build()
+    assert list(tmp.glob("uavswarm-*/native_observe-*.so")) and not cache.exists()
+    native._build()  # found there next time: no second build
+    assert len(list(tmp.glob("uavswarm-*/*"))) == 1
+
+
 def test_build_failure_is_reported(monkeypatch, tmp_path):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.setenv("CC", shutil.which("false") or "false")

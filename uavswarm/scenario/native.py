@@ -4,8 +4,9 @@
 PyTorch builds the ``(B, 7, 87)`` observations from a hundred small tensor ops over tiny
 trailing dimensions (≈ 40 % of a pure battle step on one CPU thread). This module compiles
 ``native_observe.c``, the same computation in one pass over the battles, with the system's C
-compiler (``cc``, or ``$CC``) into ``$XDG_CACHE_HOME/uavswarm`` (default ``~/.cache/uavswarm``)
-the first time it is needed, loads it with :mod:`ctypes` and calls it with the tensors' data
+compiler (``cc``, or ``$CC``) into ``$XDG_CACHE_HOME/uavswarm`` (default ``~/.cache/uavswarm``;
+a per-user folder of the temporary directory where that is not writable) the first time it is
+needed, loads it with :mod:`ctypes` and calls it with the tensors' data
 pointers. Its results are bit for bit those of the PyTorch reference
 (``tests/scenario/test_native.py`` compares the two on many random states).
 
@@ -58,9 +59,27 @@ class _Inputs(ctypes.Structure):
     _fields_ = [(name, ctypes.c_void_p) for name in _INPUTS]
 
 
-def _cache_dir() -> Path:
+def _cache_dirs() -> list[Path]:
+    """Where the built kernel is kept: the user's cache, then (if that is not writable) a
+    per-user folder in the temporary directory."""
     root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(root) / "uavswarm"
+    user = os.getuid() if hasattr(os, "getuid") else "user"
+    return [Path(root) / "uavswarm", Path(tempfile.gettempdir()) / f"uavswarm-{user}"]
+
+
+def _compile(command: list[str], target: Path) -> None:
+    target.parent.mkdir(parents=True, exist_ok=True)
+    # compiled to a temporary name and renamed: concurrent processes never load a partial file
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+    os.close(fd)
+    try:
+        done = subprocess.run([*command, str(_SOURCE), "-o", tmp, "-lm"], capture_output=True, text=True)
+        if done.returncode != 0:
+            raise RuntimeError(f"{command[0]} failed: {done.stderr.strip()[:500]}")
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def _build() -> ctypes.CDLL:
@@ -71,20 +90,15 @@ def _build() -> ctypes.CDLL:
         raise RuntimeError("no C compiler found (set CC or install cc)")
     command = [*shlex.split(cc), *_FLAGS]  # CC may carry flags of its own ("gcc -m64")
     tag = hashlib.sha256(source + " ".join(command).encode()).hexdigest()[:16]
-    target = _cache_dir() / f"native_observe-{tag}.so"
-    if not target.exists():
-        target.parent.mkdir(parents=True, exist_ok=True)
-        # compiled to a temporary name and renamed: concurrent processes never load a partial file
-        fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-        os.close(fd)
+    targets = [folder / f"native_observe-{tag}.so" for folder in _cache_dirs()]
+    target = next((t for t in targets if t.exists()), None)
+    if target is None:
+        target = targets[0]
         try:
-            done = subprocess.run([*command, str(_SOURCE), "-o", tmp, "-lm"], capture_output=True, text=True)
-            if done.returncode != 0:
-                raise RuntimeError(f"{cc} failed: {done.stderr.strip()[:500]}")
-            os.replace(tmp, target)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+            _compile(command, target)
+        except PermissionError:  # a read-only cache: the temporary directory instead
+            target = targets[1]
+            _compile(command, target)
     lib = ctypes.CDLL(str(target))
     fn = lib.uavswarm_observe
     fn.argtypes = [ctypes.POINTER(_Inputs), ctypes.POINTER(_Params), ctypes.c_int64, ctypes.c_int64,
