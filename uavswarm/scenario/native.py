@@ -30,6 +30,8 @@ from pathlib import Path
 
 import torch
 
+from uavswarm.scenario.config import N_ATTACK, N_FIRE_UNITS, N_UAV
+
 __all__ = ["available", "enabled", "build_error", "native_observe_and_state"]
 
 _SOURCE = Path(__file__).with_name("native_observe.c")
@@ -48,15 +50,27 @@ class _Params(ctypes.Structure):
     ]
 
 
-_INPUTS = (
-    "pos", "cos_h", "sin_h", "speed", "last", "alive", "arm", "atg", "step", "cp_pos", "ap_pos",
-    "cp_destroyed", "ap_destroyed", "fu_pos", "radar_on", "radar_destroyed", "known", "alerted",
-    "sam_left", "sam_launched", "missile_active", "uav_range",
+_F32, _I64, _BOOL = torch.float32, torch.int64, torch.bool
+_U, _F, _A = N_UAV, N_FIRE_UNITS, N_ATTACK  # 7, 3, 3: the sizes native_observe.c is written for
+# (kernel input in the order of its Inputs struct, BattleState field or None, dtype, shape: "B"
+# battles, "S" missile slots). The kernel reads these sizes blindly, so every tensor is checked
+# against them first.
+_FIELDS = (
+    ("pos", "uav_pos", _F32, ("B", _U, 2)), ("cos_h", None, _F32, ("B", _U)), ("sin_h", None, _F32, ("B", _U)),
+    ("speed", "uav_speed", _F32, ("B", _U)), ("last", "uav_last_action", _F32, ("B", _U, 3)),
+    ("alive", "uav_alive", _BOOL, ("B", _U)), ("arm", "arm_left", _I64, ("B", _A)), ("atg", "atg_left", _I64, ("B", _A)),
+    ("step", "step", _I64, ("B",)), ("cp_pos", "command_post_pos", _F32, ("B", 2)),
+    ("ap_pos", "airport_pos", _F32, ("B", 2)), ("cp_destroyed", "command_post_destroyed", _BOOL, ("B",)),
+    ("ap_destroyed", "airport_destroyed", _BOOL, ("B",)), ("fu_pos", "fire_unit_pos", _F32, ("B", _F, 2)),
+    ("radar_on", "radar_on", _BOOL, ("B", _F)), ("radar_destroyed", "radar_destroyed", _BOOL, ("B", _F)),
+    ("known", "fire_unit_known", _BOOL, ("B", _F)), ("alerted", "fire_unit_alerted", _BOOL, ("B", _F)),
+    ("sam_left", "sam_left", _I64, ("B", _F)), ("sam_launched", "sam_launched", _I64, ("B", _F)),
+    ("missile_active", "missile_active", _BOOL, ("B", _F, "S")), ("uav_range", None, _F32, (_U,)),
 )
 
 
 class _Inputs(ctypes.Structure):
-    _fields_ = [(name, ctypes.c_void_p) for name in _INPUTS]
+    _fields_ = [(name, ctypes.c_void_p) for name, *_ in _FIELDS]
 
 
 def _cache_dirs() -> list[Path]:
@@ -143,23 +157,6 @@ def build_error() -> str | None:
     return _error
 
 
-_F32, _I64, _BOOL = torch.float32, torch.int64, torch.bool
-# (kernel input, BattleState field or None, dtype, shape: "B" battles, "S" missile slots, U = 7,
-# F = 3). The kernel reads these sizes blindly, so every tensor is checked against them first.
-_U, _F, _A = 7, 3, 3
-_FIELDS = (
-    ("pos", "uav_pos", _F32, ("B", _U, 2)), ("cos_h", None, _F32, ("B", _U)), ("sin_h", None, _F32, ("B", _U)),
-    ("speed", "uav_speed", _F32, ("B", _U)), ("last", "uav_last_action", _F32, ("B", _U, 3)),
-    ("alive", "uav_alive", _BOOL, ("B", _U)), ("arm", "arm_left", _I64, ("B", _A)), ("atg", "atg_left", _I64, ("B", _A)),
-    ("step", "step", _I64, ("B",)), ("cp_pos", "command_post_pos", _F32, ("B", 2)),
-    ("ap_pos", "airport_pos", _F32, ("B", 2)), ("cp_destroyed", "command_post_destroyed", _BOOL, ("B",)),
-    ("ap_destroyed", "airport_destroyed", _BOOL, ("B",)), ("fu_pos", "fire_unit_pos", _F32, ("B", _F, 2)),
-    ("radar_on", "radar_on", _BOOL, ("B", _F)), ("radar_destroyed", "radar_destroyed", _BOOL, ("B", _F)),
-    ("known", "fire_unit_known", _BOOL, ("B", _F)), ("alerted", "fire_unit_alerted", _BOOL, ("B", _F)),
-    ("sam_left", "sam_left", _I64, ("B", _F)), ("sam_launched", "sam_launched", _I64, ("B", _F)),
-    ("missile_active", "missile_active", _BOOL, ("B", _F, "S")), ("uav_range", None, _F32, (_U,)),
-)
-assert tuple(row[0] for row in _FIELDS) == _INPUTS
 def _params(cfg, n_slots: int) -> _Params:
     return _Params(
         scale=1.0 / cfg.map_size, inv_v_max=1.0 / cfg.v_max, inv_arm=1.0 / max(cfg.arm_per_uav, 1),
