@@ -4,18 +4,21 @@ Every user-facing component (scenario, replay, MADDPG, meta-trainer, recipes) de
 settings as a dataclass deriving from :class:`Config`. Construction type-checks every field
 against its annotation and then calls :meth:`Config.check`, where a component states its value
 ranges with :func:`check_range` / :func:`check_choice`. Recipes are TOML files whose tables map
-onto nested configs through :meth:`Config.from_dict`, which rejects unknown keys. Every error is
+onto nested configs through :meth:`Config.from_dict`, which rejects unknown keys. Every float
+must be a number (NaN never is: every comparison with it is false, so it would slip past any
+range check) and finite unless the config names the field in ``infinite_ok``. Every error is
 a :class:`ConfigError` with one line naming the offending key, raised before any work starts.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
 from pathlib import Path
-from typing import Any, Literal, Mapping, TypeVar, Union, get_args, get_origin, get_type_hints
+from typing import Any, ClassVar, Literal, Mapping, TypeVar, Union, get_args, get_origin, get_type_hints
 
 __all__ = ["Config", "ConfigError", "check_range", "check_choice", "check_device", "load_toml"]
 
@@ -37,6 +40,9 @@ def check_range(
 ) -> None:
     """Raise :class:`ConfigError` unless ``low <= value <= high`` (bounds optional, open if asked).
 
+    NaN is always out of range (it compares false with every bound, so without this check it
+    would pass any of them).
+
     Args:
         name: the key, as the user wrote it (used in the message).
         value: the value to check.
@@ -49,7 +55,13 @@ def check_range(
         Traceback (most recent call last):
         ...
         uavswarm.config.ConfigError: psi=-1 is out of range: must be >= 0
+        >>> check_range("gamma", float("nan"), 0.0, 1.0)
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: gamma=nan is out of range: must be a number, not NaN
     """
+    if isinstance(value, float) and math.isnan(value):
+        raise ConfigError(f"{name}={value!r} is out of range: must be a number, not NaN")
     if low is not None and (value <= low if low_open else value < low):
         raise ConfigError(f"{name}={value!r} is out of range: must be {'>' if low_open else '>='} {low}")
     if high is not None and (value >= high if high_open else value > high):
@@ -118,6 +130,23 @@ def _type_ok(value: Any, tp: Any) -> bool:
     return True
 
 
+def _non_finite(value: Any) -> float | None:
+    """The first NaN or infinite float inside ``value`` (tuples, lists, dict values), else ``None``."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else value
+    if isinstance(value, (tuple, list)):
+        items = value
+    elif isinstance(value, dict):
+        items = value.values()
+    else:
+        return None
+    for item in items:
+        bad = _non_finite(item)
+        if bad is not None:
+            return bad
+    return None
+
+
 def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
 
@@ -128,6 +157,9 @@ class Config:
 
     Subclasses are ``@dataclasses.dataclass`` classes with annotated fields and real defaults
     (the paper's numbers, cited by table or equation) and override :meth:`check` for ranges.
+    Before :meth:`check` runs, every float of every field (inside tuples, lists and dicts too)
+    must be a number: NaN is refused everywhere, ``±inf`` everywhere but in the fields a
+    subclass names in its class attribute ``infinite_ok`` (where infinity means "no limit").
 
     Examples:
         >>> import dataclasses
@@ -146,7 +178,14 @@ class Config:
         Traceback (most recent call last):
         ...
         uavswarm.config.ConfigError: unknown key 'momentum' in OptimCfg (known: lr)
+        >>> OptimCfg(lr=float("nan"))
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: lr=nan is out of range: must be a number, not NaN
     """
+
+    #: names of float fields that may be ``±inf`` (NaN is refused in every field)
+    infinite_ok: ClassVar[frozenset[str]] = frozenset()
 
     def __post_init__(self) -> None:
         hints = get_type_hints(type(self))
@@ -162,6 +201,12 @@ class Config:
                 object.__setattr__(self, f.name, float(value))
             if isinstance(value, list) and get_origin(tp) is tuple:
                 object.__setattr__(self, f.name, tuple(value))
+            bad = _non_finite(value)
+            if bad is not None and (math.isnan(bad) or f.name not in self.infinite_ok):
+                what = "a number, not NaN" if math.isnan(bad) else "finite"
+                if not isinstance(value, float):
+                    what = "numbers, not NaN" if math.isnan(bad) else "finite numbers"
+                raise ConfigError(f"{f.name}={value!r} is out of range: must be {what}")
         self.check()
 
     def check(self) -> None:
