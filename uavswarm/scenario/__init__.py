@@ -16,6 +16,7 @@ from uavswarm.scenario.config import (
     SCENARIO_NAMES,
     TARGET_NAMES,
     ScenarioConfig,
+    layout_set,
     scenario_config,
 )
 from uavswarm.scenario.observe import OBS_DIM, STATE_DIM, global_state, observe, observe_and_state
@@ -25,7 +26,7 @@ from uavswarm.scenario.step import battle_step, n_random, random_layout
 
 __all__ = [
     "N_ATTACK", "N_DETECT", "N_FIRE_UNITS", "N_TARGETS", "N_UAV", "SCENARIO_NAMES", "TARGET_NAMES",
-    "ScenarioConfig", "scenario_config", "BattleConstants", "BattleState", "draw_layout",
+    "ScenarioConfig", "scenario_config", "layout_set", "BattleConstants", "BattleState", "draw_layout",
     "initial_state", "sample_layout", "battle_step", "n_random", "random_layout", "observe", "global_state", "observe_and_state",
     "OBS_DIM", "STATE_DIM", "scripted_policy",
 ]

@@ -8,7 +8,9 @@ keyword overrides. Units: kilometres, seconds, radians; km/s for speeds.
 
 Scenario names: ``train-1``, ``train-2`` (training, §5.1), ``test-1``, ``test-2`` (test) and
 ``random`` (the meta-training task distribution: command post, airport and fire units re-drawn
-per battle at every reset within the bounds ``random_*``).
+per battle at every reset within the bounds ``random_*``). :func:`layout_set` makes one
+scenario of several fixed layouts (e.g. the two training scenarios), one drawn per battle at
+every reset.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ __all__ = [
     "ScenarioConfig",
     "SCENARIO_NAMES",
     "scenario_config",
+    "layout_set",
     "N_DETECT",
     "N_ATTACK",
     "N_UAV",
@@ -40,6 +43,8 @@ TARGET_NAMES = ("hold", "fire_unit_0", "fire_unit_1", "fire_unit_2", "command_po
 N_TARGETS = len(TARGET_NAMES)
 
 Point = tuple[float, float]
+#: One fixed blue layout: ``(command_post, airport, fire_units)``.
+Layout = tuple[Point, Point, tuple[Point, ...]]
 
 # Red starts in the west, in two echelons: detect UAVs ahead, attack UAVs behind (§5.1: the red
 # start positions are fixed for every scenario).
@@ -96,6 +101,10 @@ class ScenarioConfig(Config):
         random_command_post_x, random_command_post_y: box for the random command post.
         random_airport_dist: distance range of the airport from the command post.
         random_fire_unit_dist: distance range of each fire unit from the command post.
+        layouts: a set of fixed layouts ``(command_post, airport, fire_units)``; when not empty,
+            every battle draws one of them, uniformly, at each reset of that battle, and keeps
+            it to its end (``command_post``, ``airport`` and ``fire_units`` are then unused).
+            Build it with :func:`layout_set`.
 
     Examples:
         >>> cfg = scenario_config("train-1", max_steps=120)
@@ -157,6 +166,7 @@ class ScenarioConfig(Config):
     random_command_post_y: Point = (40.0, 200.0)
     random_airport_dist: Point = (20.0, 40.0)
     random_fire_unit_dist: Point = (18.0, 28.0)
+    layouts: tuple[Layout, ...] = ()
 
     def check(self) -> None:
         check_range("map_size", self.map_size, 0.0, low_open=True)
@@ -201,6 +211,15 @@ class ScenarioConfig(Config):
             if not 0.0 <= lo <= hi:
                 raise ConfigError(f"{key}={(lo, hi)!r} must satisfy 0 <= low <= high")
         check_range("start_heading", self.start_heading, -math.pi, math.pi)
+        if self.layouts and self.randomize_layout:
+            raise ConfigError("layouts and randomize_layout=True exclude each other: a battle's layout "
+                              "comes either from the set or from the task distribution")
+        for i, (cp, ap, fu) in enumerate(self.layouts):
+            if len(fu) != N_FIRE_UNITS:
+                raise ConfigError(f"layouts[{i}] must hold {N_FIRE_UNITS} fire units, got {len(fu)}")
+            for p in (cp, ap, *fu):
+                if not (0.0 <= p[0] <= self.map_size and 0.0 <= p[1] <= self.map_size):
+                    raise ConfigError(f"layouts[{i}] point {p!r} lies outside the {self.map_size} km map")
 
     def sample_task(self, generator=None, name: str | None = None) -> "ScenarioConfig":
         """One task of the task distribution: a copy with a freshly drawn, *fixed* blue layout.
@@ -278,3 +297,55 @@ def scenario_config(name: str | ScenarioConfig = "train-1", **overrides) -> Scen
         check_choice("scenario", name, SCENARIO_NAMES)
         base = ScenarioConfig(name=name, **_LAYOUTS[name])
     return base.replace(**overrides) if overrides else base
+
+
+#: Fields of a scenario that :func:`layout_set` takes from the set instead of requiring equal.
+_LAYOUT_FIELDS = ("name", "command_post", "airport", "fire_units")
+
+
+def layout_set(scenarios, *, name: str | None = None, **overrides) -> ScenarioConfig:
+    """One scenario whose battles each draw one of ``scenarios``' layouts at every reset.
+
+    The scenarios must agree on everything but their blue layout (command post, airport, fire
+    units) and name; the result is the first one with ``layouts`` holding every layout in
+    order. An env built on it runs each battle to its own end on the layout drawn at that
+    battle's (partial) reset, uniformly from the set with the env's seeded generator, so
+    training on several scenarios never restarts battles in flight and no transition joins
+    two layouts (``docs/environment.md``, "Several layouts in one env").
+
+    Args:
+        scenarios: names or :class:`ScenarioConfig` objects (at least one; a repeated entry
+            is drawn that much more often). None may itself be random or a layout set.
+        name: label of the result (default: the names joined by ``+``).
+        **overrides: fields to change in every scenario first (e.g. ``max_steps``).
+
+    Returns:
+        a validated :class:`ScenarioConfig` with ``layouts`` set.
+
+    Examples:
+        >>> both = layout_set(["train-1", "train-2"], max_steps=120)
+        >>> both.name, len(both.layouts), both.max_steps
+        ('train-1+train-2', 2, 120)
+        >>> both.layouts[1][0] == scenario_config("train-2").command_post
+        True
+        >>> layout_set(["train-1", scenario_config("train-2", sam_speed=2.0)])
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: layout_set: scenario 'train-2' differs from 'train-1' in sam_speed (2.0 != 1.0); only the layouts may differ
+    """
+    if isinstance(scenarios, (str, ScenarioConfig)):
+        scenarios = [scenarios]
+    configs = [scenario_config(s, **overrides) for s in scenarios]
+    if not configs:
+        raise ConfigError("layout_set needs at least one scenario")
+    first = configs[0]
+    for cfg in configs:
+        if cfg.randomize_layout or cfg.layouts:
+            raise ConfigError(f"layout_set: scenario {cfg.name!r} has no fixed layout (it is random or a layout set)")
+        for f in dataclasses.fields(cfg):
+            a, b = getattr(cfg, f.name), getattr(first, f.name)
+            if f.name not in _LAYOUT_FIELDS and a != b:
+                raise ConfigError(f"layout_set: scenario {cfg.name!r} differs from {first.name!r} in "
+                                  f"{f.name} ({a!r} != {b!r}); only the layouts may differ")
+    layouts = tuple((cfg.command_post, cfg.airport, tuple(cfg.fire_units)) for cfg in configs)
+    return first.replace(name=name or "+".join(cfg.name for cfg in configs), layouts=layouts)

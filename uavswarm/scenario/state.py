@@ -124,6 +124,10 @@ class BattleConstants:
     other_pair_index: torch.Tensor  # (U·(U-1),) flat (i, j) indices into a (U, U) table, j != i
     self_index: torch.Tensor  # (U·(U-1),) the i of each of those pairs
     observer_range: torch.Tensor  # (U·(U-1),) detection range of that i
+    # cfg.layouts as tensors, (L, 2), (L, 2), (L, F, 2); None without a layout set
+    layout_command_post: torch.Tensor | None = None
+    layout_airport: torch.Tensor | None = None
+    layout_fire_units: torch.Tensor | None = None
 
     @classmethod
     def from_config(cls, cfg: ScenarioConfig, device: torch.device | str = "cpu") -> "BattleConstants":
@@ -133,6 +137,13 @@ class BattleConstants:
         is_attack = torch.tensor([False] * N_DETECT + [True] * N_ATTACK, device=device)
         red_start = torch.tensor(list(cfg.red_detect_start) + list(cfg.red_attack_start), **f32)
         other = torch.tensor([[j for j in range(N_UAV) if j != i] for i in range(N_UAV)], device=device)
+        layouts = {}
+        if cfg.layouts:
+            layouts = dict(
+                layout_command_post=torch.tensor([cp for cp, _, _ in cfg.layouts], **f32),
+                layout_airport=torch.tensor([ap for _, ap, _ in cfg.layouts], **f32),
+                layout_fire_units=torch.tensor([fu for _, _, fu in cfg.layouts], **f32),
+            )
         return cls(
             cfg=cfg,
             device=device,
@@ -148,6 +159,7 @@ class BattleConstants:
             other_pair_index=(torch.arange(N_UAV, device=device).unsqueeze(-1) * N_UAV + other).reshape(-1),
             self_index=torch.arange(N_UAV, device=device).repeat_interleave(N_UAV - 1),
             observer_range=uav_range.repeat_interleave(N_UAV - 1),
+            **layouts,
         )
 
 
@@ -200,7 +212,9 @@ def draw_layout(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Blue's layout for ``batch`` battles: the fixed one, or a draw of the task distribution.
 
-    With ``randomize_layout=True`` every battle gets its own :func:`sample_layout` draw;
+    With ``randomize_layout=True`` every battle gets its own :func:`sample_layout` draw; with a
+    layout set (``cfg.layouts``, see :func:`~uavswarm.scenario.config.layout_set`) every battle
+    gets one of the set's layouts, uniformly (one ``randint`` per battle from ``generator``);
     otherwise the config's fixed positions are repeated.
 
     Args:
@@ -217,6 +231,9 @@ def draw_layout(
         >>> fu.shape
         torch.Size([5, 3, 2])
     """
+    if const.layout_command_post is not None:
+        pick = torch.randint(len(const.layout_command_post), (batch,), generator=generator, device=const.device)
+        return const.layout_command_post[pick], const.layout_airport[pick], const.layout_fire_units[pick]
     if not const.cfg.randomize_layout:
         return (
             const.command_post.expand(batch, 2).clone(),
