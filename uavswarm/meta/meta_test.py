@@ -8,12 +8,14 @@ optimisers and noise schedule, the same for every method) and evaluates along th
 the Table 4 metrics (:func:`uavswarm.maddpg.evaluation.evaluate`). The same function serves
 MW-MADDPG, MAML-MADDPG and the MADDPG baseline (whose ξ is its training-scenario policy), so
 the three are compared under identical adaptation. :func:`pretrain_maddpg` is that baseline's
-training on several training scenarios.
+training on several training scenarios at once (each battle on one of their layouts, drawn at
+its reset: :func:`~uavswarm.scenario.layout_set`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -24,7 +26,7 @@ from uavswarm.maddpg.evaluation import EvalResult
 from uavswarm.maddpg.trainer import MADDPGTrainer
 from uavswarm.meta.config import MetaRecipeConfig, MetaTestConfig
 from uavswarm.meta.mw_maddpg import initialization_state, load_initialization
-from uavswarm.scenario import ScenarioConfig, scenario_config
+from uavswarm.scenario import ScenarioConfig, layout_set, scenario_config
 
 __all__ = ["MetaTestResult", "meta_test", "maddpg_recipe_for", "pretrain_maddpg"]
 
@@ -223,50 +225,51 @@ def pretrain_maddpg(
 ) -> tuple[dict, MADDPGTrainer]:
     """The MADDPG baseline: no meta-training, plain MADDPG on the training scenarios.
 
-    One :class:`MADDPGTrainer`, one replay buffer; the env's scenario cycles through
-    ``scenarios`` every ``switch_every`` frames (battles in flight finish on their layout,
-    new battles start on the next scenario), so the policy is trained on all of them.
+    One :class:`MADDPGTrainer`, one replay buffer, one env over
+    :func:`~uavswarm.scenario.layout_set` of ``scenarios``: each battle draws its layout from
+    ``scenarios`` (uniformly, with the env's seeded generator) at its own reset and is played
+    to its end on it, so every battle has its full length, no transition joins two layouts, and
+    each new battle starts with ``is_init`` set (its OU noise reset). The policy is trained on
+    all the scenarios at once, in the proportions of the draws.
 
     Args:
         recipe: supplies the MADDPG settings (and collector sizes through ``meta_test``).
-        scenarios: the training scenarios.
+        scenarios: the training scenarios (names; they may differ only in their layouts).
         frames: the training budget (e.g. the meta-training frames of the meta methods).
         seed: the run's seed.
         device: torch device.
         logger: a torchrl logger.
-        switch_every: frames between scenario switches (default: two collector batches).
+        switch_every: deprecated and ignored (with a ``DeprecationWarning``): the scenarios
+            used to be switched every this many frames, which restarted every battle at once;
+            battles now draw their layout at their own reset.
         max_steps: battle length override (default: a meta recipe's ``max_steps``).
         progress: tqdm bar.
 
     Returns:
         ``(ξ, trainer)`` with ξ as :func:`initialization_state` output.
+
+    Examples:
+        >>> # xi, trainer = pretrain_maddpg(load_recipe("recipes/maddpg_rper_forget.toml"), frames=100_000)
+        >>> # trainer.env.base_env.scenario.name
+        >>> # 'train-1+train-2'
     """
+    if isinstance(scenarios, str):
+        scenarios = (scenarios,)
     if not scenarios:
         raise ValueError("scenarios must name at least one training scenario")
+    if switch_every is not None:
+        warnings.warn(
+            "pretrain_maddpg(switch_every=...) is deprecated and ignored: every battle draws its layout "
+            "from the training scenarios at its own reset (uavswarm.scenario.layout_set)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
     if device is None:
         device = recipe.meta_train.device if isinstance(recipe, MetaRecipeConfig) else recipe.train.device
     device = str(device)
-    mrecipe = maddpg_recipe_for(recipe, scenarios[0], frames=frames, seed=seed, device=device)
+    mrecipe = maddpg_recipe_for(recipe, scenarios[0], frames=frames, seed=seed, device=device, progress=progress)
     configs = [_scenario(recipe, name, max_steps) for name in scenarios]
-    trainer = MADDPGTrainer(mrecipe, device=device, logger=logger, output_dir=None, env_fn=_env_fn(configs[0], device))
-    per_batch = mrecipe.train.frames_per_batch
-    switch_every = switch_every or 2 * per_batch
-    base = trainer.env
-    while hasattr(base, "base_env"):
-        base = base.base_env
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=frames, unit="frame", desc="maddpg " + "+".join(scenarios), leave=False)
-    k = 0
-    while trainer.frames < frames:
-        base.set_scenario(configs[k % len(configs)])
-        start = trainer.frames
-        trainer.train(min(switch_every, frames - trainer.frames), progress=False)
-        k += 1
-        if bar is not None:
-            bar.update(trainer.frames - start)
-    if bar is not None:
-        bar.close()
+    scenario = configs[0] if len(configs) == 1 else layout_set(configs)
+    trainer = MADDPGTrainer(mrecipe, device=device, logger=logger, output_dir=None, env_fn=_env_fn(scenario, device))
+    trainer.train(frames, progress=progress)
     return initialization_state(trainer.learner), trainer
