@@ -11,35 +11,26 @@ pointers. Its results are bit for bit those of the PyTorch reference
 (``tests/scenario/test_native.py`` compares the two on many random states).
 
 It is used for CPU tensors of the state's dtypes when it builds; else, and with the environment
-variable ``UAVSWARM_NATIVE=0``, the PyTorch code runs (on CUDA always). No other part of the
-package needs a compiler.
+variable ``UAVSWARM_NATIVE=0``, the PyTorch code runs (on CUDA always). The build, cache and
+load machinery is :mod:`uavswarm._native`, shared with the replay sampler's kernel; nothing in
+the package needs a compiler to work.
 """
 
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import os
-import shlex
-import shutil
-import subprocess
-import tempfile
-import threading
-import warnings
+import tempfile  # noqa: F401  (the build helper's fallback folder: tempfile.gettempdir())
 from pathlib import Path
 
 import torch
 
+from uavswarm._native import FLAGS as _FLAGS
+from uavswarm._native import Kernel, build_library, compile_library, enabled
 from uavswarm.scenario.config import N_ATTACK, N_FIRE_UNITS, N_UAV
 
 __all__ = ["available", "enabled", "build_error", "native_observe_and_state"]
 
 _SOURCE = Path(__file__).with_name("native_observe.c")
-_FLAGS = ("-O3", "-shared", "-fPIC", "-ffp-contract=off", "-fno-math-errno", "-std=c99")
-_lock = threading.Lock()
-_lib: ctypes.CDLL | None = None
-_error: str | None = None
-_tried = False
 
 
 class _Params(ctypes.Structure):
@@ -73,47 +64,13 @@ class _Inputs(ctypes.Structure):
     _fields_ = [(name, ctypes.c_void_p) for name, *_ in _FIELDS]
 
 
-def _cache_dirs() -> list[Path]:
-    """Where the built kernel is kept: the user's cache, then (if that is not writable) a
-    per-user folder in the temporary directory."""
-    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    user = os.getuid() if hasattr(os, "getuid") else "user"
-    return [Path(root) / "uavswarm", Path(tempfile.gettempdir()) / f"uavswarm-{user}"]
-
-
 def _compile(command: list[str], target: Path) -> None:
-    target.parent.mkdir(parents=True, exist_ok=True)
-    # compiled to a temporary name and renamed: concurrent processes never load a partial file
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-    os.close(fd)
-    try:
-        done = subprocess.run([*command, str(_SOURCE), "-o", tmp, "-lm"], capture_output=True, text=True)
-        if done.returncode != 0:
-            raise RuntimeError(f"{command[0]} failed: {done.stderr.strip()[:500]}")
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    compile_library(command, _SOURCE, target)
 
 
 def _build() -> ctypes.CDLL:
     """Compile (unless cached) and load the kernel; raises ``RuntimeError`` with the reason."""
-    source = _SOURCE.read_bytes()
-    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
-    if not cc:
-        raise RuntimeError("no C compiler found (set CC or install cc)")
-    command = [*shlex.split(cc), *_FLAGS]  # CC may carry flags of its own ("gcc -m64")
-    tag = hashlib.sha256(source + " ".join(command).encode()).hexdigest()[:16]
-    targets = [folder / f"native_observe-{tag}.so" for folder in _cache_dirs()]
-    target = next((t for t in targets if t.exists()), None)
-    if target is None:
-        target = targets[0]
-        try:
-            _compile(command, target)
-        except PermissionError:  # a read-only cache: the temporary directory instead
-            target = targets[1]
-            _compile(command, target)
-    lib = ctypes.CDLL(str(target))
+    lib = build_library(_SOURCE, "native_observe", _FLAGS, compile=lambda command, target: _compile(command, target))
     fn = lib.uavswarm_observe
     fn.argtypes = [ctypes.POINTER(_Inputs), ctypes.POINTER(_Params), ctypes.c_int64, ctypes.c_int64,
                    ctypes.c_void_p, ctypes.c_void_p]
@@ -121,25 +78,11 @@ def _build() -> ctypes.CDLL:
     return lib
 
 
+_kernel = Kernel(lambda: _build(), "the C observation kernel")
+
+
 def _load() -> ctypes.CDLL | None:
-    global _lib, _error, _tried
-    if _tried:
-        return _lib
-    with _lock:
-        if not _tried:
-            try:
-                _lib = _build()
-            except (OSError, RuntimeError) as exc:
-                _error = str(exc)
-                warnings.warn(f"uavswarm: the C observation kernel is unavailable, using PyTorch ({_error})",
-                              RuntimeWarning, stacklevel=3)
-            _tried = True
-    return _lib
-
-
-def enabled() -> bool:
-    """Whether ``UAVSWARM_NATIVE`` allows the kernel (anything but ``0``, ``false``, ``no``, ``off``)."""
-    return os.environ.get("UAVSWARM_NATIVE", "1").strip().lower() not in ("0", "false", "no", "off")
+    return _kernel.load()
 
 
 def available() -> bool:
@@ -154,7 +97,7 @@ def available() -> bool:
 
 def build_error() -> str | None:
     """Why the kernel could not be built (``None`` if it was, or was not tried yet)."""
-    return _error
+    return _kernel.error
 
 
 def _params(cfg, n_slots: int) -> _Params:
