@@ -6,10 +6,12 @@
 What it does, per seed:
 
 1. **MW-MADDPG**: meta-trains the MADDPG actors and critics with learned task weights
-   (``recipes/mw_maddpg.toml``, Algorithm 1) on layouts of the task distribution;
+   (``recipes/mw_maddpg.toml``, Algorithm 1) on the training scenarios train-1 and train-2,
+   one persistent weight ``W_k`` per scenario;
 2. **MAML-MADDPG**: the same with uniform, fixed weights (``recipes/maml_maddpg.toml``);
 3. **MADDPG**: no meta-training, plain MADDPG on the training scenarios train-1 and train-2
-   (``recipes/maddpg_rper_forget.toml``) for as many frames as the meta-training used;
+   (``recipes/maddpg_rper_forget.toml``; each battle on one of them, drawn at its reset) for
+   as many frames as the meta-training used;
 4. **meta-test**: each initialization is evaluated on test-1 and test-2 (cold start), trained
    further there for the same adaptation budget, and evaluated again (Table 4 metrics:
    reward, success rate, strategic-location ruin number, detect / attack UAVs alive); the
@@ -287,6 +289,7 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
         xi = trainer.initialization()
         info["pretrain_frames"] = trainer.frames
         info["weights_history"] = trainer.weights_history.tolist()
+        info["task_names"] = trainer.task_names
         info["meta_history"] = trainer.history
     info["pretrain_seconds"] = time.perf_counter() - t0
 
@@ -442,7 +445,8 @@ def write_plots(units: list[dict], out: Path) -> list[Path]:
     mw = [u for u in units if u["method"] == "mw-maddpg" and u.get("weights_history")]
     if mw:
         written.append(plot_weights(torch.tensor(mw[0]["weights_history"]), out / "task_weights.png",
-                                    title=f"MW-MADDPG task weights W_k (seed {mw[0]['seed']}; reset at each new task batch)"))
+                                    labels=mw[0].get("task_names"),
+                                    title=f"MW-MADDPG task weights W_k over the meta steps (seed {mw[0]['seed']})"))
     return written
 
 

@@ -148,21 +148,23 @@ def test_maml_recipe_keeps_uniform_weights_and_mw_moves_them(tmp_path):
     W = mw.weights_history
     assert W.shape == (4, 2) and torch.allclose(W.sum(1), torch.ones(4, dtype=W.dtype))
     assert (W[:, 0] != 0.5).all()
-    # Weights restart with each new batch of layouts (reset_weights_on_resample): step 3 is one step from 1/2.
-    assert abs(W[2, 0] - 0.5) < abs(W[1, 0] - 0.5) + 1e-12
+    # One weight per task of the run, never reset: t counts every meta step of both iterations.
+    assert mw.meta.meta_weights.step_count == 4 and mw.meta.meta_weights.keys == ["train-1", "train-2"]
+    assert mw.task_names == ["train-1", "train-2"]
     # ... and every W_k is logged per meta step through the recipe's torchrl CSV logger.
     rows = (tmp_path / "mw" / "scalars" / "meta" / "W_0.csv").read_text().split()
     assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4]
     assert [float(r.split(",")[1]) for r in rows] == pytest.approx(W[:, 0].tolist())
 
 
-@pytest.mark.parametrize("resample_every", [1, 0])
-def test_resume_restores_the_run_exactly(tmp_path, resample_every):
-    """Resuming from the checkpoint after iteration 1 gives the same ξ, weights and moments after iteration 2.
+@pytest.mark.parametrize("buffer_iterations", [1, 0])
+def test_resume_restores_the_run_exactly(tmp_path, buffer_iterations):
+    """Resuming from the checkpoint after iteration 1 gives the same ξ, weights and moments after
+    iteration 2, the weights continuing from where the checkpoint left them (t = 4, not 2).
 
-    With resample_every=0 the task buffers live across iterations and are part of the checkpoint.
+    With buffer_iterations=0 the task buffers live across iterations and are part of the checkpoint.
     """
-    recipe = tiny_recipe(tasks={"resample_every": resample_every})
+    recipe = tiny_recipe(tasks={"buffer_iterations": buffer_iterations})
     full = MetaMADDPGTrainer(recipe, output_dir=tmp_path / "a")
     full.train(1, progress=False)
     checkpoint = full.checkpoints.latest()
@@ -175,11 +177,80 @@ def test_resume_restores_the_run_exactly(tmp_path, resample_every):
     for a, b in zip(resumed.meta.meta_weights.moments + (resumed.meta.meta_weights.weights,),
                     full.meta.meta_weights.moments + (full.meta.meta_weights.weights,)):
         assert torch.equal(a, b)
-    assert resumed.meta.meta_weights.step_count == full.meta.meta_weights.step_count
+    assert resumed.meta.meta_weights.step_count == full.meta.meta_weights.step_count == 4
     assert [t.scenario for t in resumed.tasks] == [t.scenario for t in full.tasks]
     assert resumed.history == full.history
-    if resample_every == 0:
+    if buffer_iterations == 0:
         assert len(resumed.tasks[0].support) == 40
+
+
+def default_run_recipe() -> MetaRecipeConfig:
+    """recipes/mw_maddpg.toml with the default example run's meta-steps (5 iterations x 4) on tiny envs."""
+    recipe = load_toml(ROOT / "recipes" / "mw_maddpg.toml", MetaRecipeConfig)
+    return recipe.replace(
+        max_steps=20,
+        tasks=recipe.tasks.replace(num_envs=2, support_frames=20, query_frames=20, batch_size=16),
+        meta_train=recipe.meta_train.replace(iterations=5, meta_steps_per_iteration=4, checkpoint_every=0,
+                                             progress_bar=False),
+        network=recipe.network.replace(hidden=(16, 16, 16)),
+        replay=recipe.replay.replace(capacity=1000),
+        logger=recipe.logger.replace(backend="none"),
+    )
+
+
+def test_the_recipe_weighting_persists_and_moves_w_out_of_the_middle_band_when_task_losses_differ(tmp_path):
+    """recipes/mw_maddpg.toml over the default run's 20 meta steps, with task 0's query loss raised
+    by 0.05 (a persistent difference between the tasks): the weights are never reset, so task 0's
+    W_k falls step after step, below 0.4; with weights reset at every iteration it would stay
+    within [0.46, 0.54]."""
+    trainer = MetaMADDPGTrainer(default_run_recipe(), output_dir=tmp_path)
+    query_loss = trainer.meta.query_loss
+
+    def harder_task_0(params, task):
+        loss = query_loss(params, task)
+        return loss + 0.05 if task is trainer.tasks[0] else loss
+
+    trainer.meta.query_loss = harder_task_0
+    trainer.train(progress=False)
+    W = trainer.weights_history
+    assert W.shape == (20, 2)
+    assert W[-1, 0] < 0.4 and W[-1, 1] > 0.6
+    assert (W[1:, 0] < W[:-1, 0]).all()  # one consistent direction, across iteration boundaries
+    assert trainer.meta.meta_weights.step_count == 20
+
+
+def test_random_tasks_are_drawn_once_per_run_and_keep_their_weights(tmp_path):
+    """source="random": K layouts drawn once from the task distribution (the run's seed), the same
+    tasks and envs in every iteration, each weight named after its layout."""
+    trainer = MetaMADDPGTrainer(tiny_recipe(tasks={"source": "random"}), output_dir=tmp_path)
+    tasks = list(trainer.tasks)
+    layouts = [t.scenario for t in tasks]
+    trainer.train(progress=False)
+    assert all(a is b for a, b in zip(trainer.tasks, tasks)) and [t.scenario for t in trainer.tasks] == layouts
+    assert trainer.task_names == ["layout-0", "layout-1"] == trainer.meta.meta_weights.keys
+    assert all(not s.randomize_layout for s in layouts) and layouts[0].command_post != layouts[1].command_post
+    again = MetaMADDPGTrainer(tiny_recipe(tasks={"source": "random"}), output_dir=tmp_path / "again")
+    assert [t.scenario for t in again.tasks] == layouts
+    for k, task in enumerate(trainer.tasks):
+        assert bool((task.env.base_env.battle_state.command_post_pos == torch.tensor(layouts[k].command_post)).all())
+
+
+def test_removed_task_keys_fail_with_an_explanation():
+    """The keys of the old per-iteration re-draw fail with one line that says why they are gone."""
+    for key, value in (("resample_every", 1), ("reset_weights_on_resample", True)):
+        with pytest.raises(ConfigError, match=rf"^MetaRecipeConfig.tasks.{key} was removed: .*delete the key$"):
+            MetaRecipeConfig.from_dict({"tasks": {key: value}})
+    with pytest.raises(ConfigError, match="scenarios repeats 'train-1'"):
+        MetaRecipeConfig.from_dict({"tasks": {"scenarios": ["train-1", "train-1"]}})
+
+
+def test_resume_refuses_the_weights_of_other_tasks(tmp_path):
+    """A checkpoint of the same [meta] settings but other tasks is refused: its weights are theirs."""
+    a = MetaMADDPGTrainer(tiny_recipe(), output_dir=tmp_path)
+    a.train(1, progress=False)
+    b = MetaMADDPGTrainer(tiny_recipe(tasks={"scenarios": ["train-2", "train-1"]}), output_dir=tmp_path)
+    with pytest.raises(ValueError, match=r"weights of tasks \['train-1', 'train-2'\], not of \['train-2', 'train-1'\]"):
+        b.resume()
 
 
 def test_resume_refuses_a_checkpoint_of_other_meta_settings(tmp_path):

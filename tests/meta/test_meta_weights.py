@@ -69,7 +69,7 @@ def test_step_matches_independent_reference_with_bias_correction():
     gen = torch.Generator().manual_seed(0)
     losses_seq = (torch.randn(8, K, generator=gen, dtype=torch.float64) + torch.tensor([0.0, 1.0, -1.0])).tolist()
     ref = _reference_steps(losses_seq, lr, 0.9, 0.999, 1e-8, 1.0, 1e-3, K)
-    mw = MetaWeights(K, lr=lr)
+    mw = MetaWeights(K, lr=lr, init=1.0, min_weight=1e-3)
     # torch.optim.Adam on the raw weights, fed eq. 20 as the gradient: a second, independent reference.
     w_adam = torch.ones(K, dtype=torch.float64, requires_grad=True)
     adam = torch.optim.Adam([w_adam], lr=lr, betas=(0.9, 0.999), eps=1e-8)
@@ -90,7 +90,7 @@ def test_bias_correction_is_standard_not_the_papers_one_minus_beta():
     """From step 2 on, (1 − β^t) and the paper's literal (1 − β) give different weights; we follow Adam."""
     K, lr = 2, 0.05
     losses_seq = [[2.0, 1.0], [1.5, 1.0], [3.0, 0.0]]
-    mw = MetaWeights(K, lr=lr)
+    mw = MetaWeights(K, lr=lr, init=1.0, min_weight=1e-3)
     for losses in losses_seq:
         mw.step(torch.tensor(losses))
     standard = _reference_steps(losses_seq, lr, 0.9, 0.999, 1e-8, 1.0, 1e-3, K)[-1][0]
@@ -108,7 +108,7 @@ def test_bias_correction_is_standard_not_the_papers_one_minus_beta():
 
 def test_weights_stay_positive_and_mass_moves_to_lower_loss_task():
     """With a persistently worse task and a large lr, w never drops below min_weight and W sums to 1."""
-    mw = MetaWeights(3, lr=0.3, min_weight=1e-2)
+    mw = MetaWeights(3, lr=0.3, init=1.0, min_weight=1e-2)
     for step in range(50):
         W = mw.step(torch.tensor([5.0, 1.0, 2.0]))
         w = mw.weights
@@ -121,9 +121,53 @@ def test_weights_stay_positive_and_mass_moves_to_lower_loss_task():
     assert W[1] > 0.99
 
 
+def test_default_weighting_leaves_the_middle_band_within_the_default_run_when_losses_differ():
+    """With the default init/lr, a task whose loss is above the other's by 0.01 (the per-step
+    spread of the MADDPG query losses measured on train-1 and train-2), under noise of half
+    that, loses weight: W leaves [0.4, 0.6] within the 20 meta steps of the default example run
+    (5 iterations x 4 meta steps). Reset every iteration (the weights restarting every 4 steps)
+    or started at init = 1, it would not."""
+    gen = torch.Generator().manual_seed(0)
+    noise = 0.005 * torch.randn(20, 2, generator=gen, dtype=torch.float64)
+    losses = noise + torch.tensor([0.01, 0.0], dtype=torch.float64)  # task 0 worse
+    mw = MetaWeights(2)
+    W = torch.stack([mw.step(l) for l in losses])
+    assert mw.step_count == 20
+    assert W[-1, 0] < 0.2 and W[-1, 1] > 0.8
+    assert (W[1:, 0] < 0.5).all()  # from the second step on, task 0 stays below its uniform share
+
+    def band(make, reset_every=None):
+        mw, out = make(), []
+        for t, l in enumerate(losses):
+            if reset_every and t % reset_every == 0:
+                mw = make()
+            out.append(mw.step(l)[0].item())
+        return min(out), max(out)
+
+    lo, hi = band(lambda: MetaWeights(2), reset_every=4)
+    assert 0.4 < lo and hi < 0.6
+    lo, hi = band(lambda: MetaWeights(2, init=1.0))
+    assert 0.4 < lo and hi < 0.6
+
+
+def test_weights_are_keyed_to_their_tasks():
+    """keys name the K tasks in the state dict; loading the weights of other tasks is refused."""
+    a = MetaWeights(2, keys=["train-1", "train-2"])
+    a.step(torch.tensor([1.0, 0.0]))
+    assert a.state_dict()["keys"] == ["train-1", "train-2"]
+    b = MetaWeights(2, keys=["train-1", "train-2"])
+    b.load_state_dict(a.state_dict())
+    assert torch.equal(b.weights, a.weights) and b.step_count == 1
+    with pytest.raises(ValueError, match=r"weights of tasks \['train-1', 'train-2'\], not of \['train-2', 'train-1'\]"):
+        MetaWeights(2, keys=["train-2", "train-1"]).load_state_dict(a.state_dict())
+    MetaWeights(2).load_state_dict(a.state_dict())  # anonymous slots accept any
+    with pytest.raises(ValueError, match="must name each of the 2 tasks once"):
+        MetaWeights(2, keys=["train-1", "train-1"])
+
+
 def test_uniform_mode_never_changes():
     """uniform=True (MAML): after any number of steps w = init, W = 1/K, moments zero, t = 0."""
-    mw = MetaWeights(4, uniform=True, lr=0.5)
+    mw = MetaWeights(4, uniform=True, lr=0.5, init=1.0)
     for i in range(5):
         W = mw.step(torch.tensor([float(i), 0.0, 3.0, -1.0]))
         assert W.tolist() == [0.25] * 4

@@ -13,6 +13,8 @@ where the paper gives one; the others are documented in ``docs/meta.md``.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any, Mapping
+
 from uavswarm.config import Config, ConfigError, check_choice, check_device, check_range
 from uavswarm.maddpg.config import ExplorationConfig, LoggerConfig, MADDPGConfig, NetworkConfig, ReplayConfig
 
@@ -36,9 +38,14 @@ class MetaWeightsConfig(Config):
         beta1: decay of the first moment (Table 3: 0.9).
         beta2: decay of the second moment (Table 3: 0.999).
         eps: fuzz factor ε of the step denominator (§4.2: 1e-8).
-        init: initial value of every raw weight ``w_k`` (only ratios matter: ``W = w / Σw``).
+        init: initial value of every raw weight ``w_k`` (paper silent). Only ratios matter
+            (``W = w / Σw``), but the Adam-like step moves each ``w_k`` by about ``lr`` whatever
+            the loss scale, so ``lr / init`` is the relative change of ``W`` per step: 0.02
+            gives 5 % per step, enough for a consistent loss difference to move ``W`` from 1/2
+            to 1/4–3/4 within the 20 meta steps of the default example run.
         min_weight: floor that keeps every ``w_k`` positive; applied after each step
-            (projected gradient step onto ``w_k >= min_weight``). Must be below ``init``.
+            (projected gradient step onto ``w_k >= min_weight``). Must be below ``init``;
+            ``init / 10`` keeps a task's ``W`` above about 5 % with K = 2.
         uniform: fixed, uniform weights that never change (MAML); the step is then a no-op.
 
     Examples:
@@ -54,8 +61,8 @@ class MetaWeightsConfig(Config):
     beta1: float = 0.9
     beta2: float = 0.999
     eps: float = 1e-8
-    init: float = 1.0
-    min_weight: float = 1e-3
+    init: float = 0.02
+    min_weight: float = 2e-3
     uniform: bool = False
 
     def check(self) -> None:
@@ -128,23 +135,35 @@ class MetaTrainerConfig(Config):
             check_range("max_grad_norm", self.max_grad_norm, 0.0, low_open=True)
 
 
+#: Keys of earlier versions of :class:`TaskConfig`, and why they are gone.
+_REMOVED_TASK_KEYS = {
+    "resample_every": "the K tasks are fixed for the whole run, so that each keeps its own weight W_k "
+    "and the weights persist across meta-iterations (docs/meta.md, 'What a weight belongs to'); delete the key",
+    "reset_weights_on_resample": "the weights are never reset: each belongs to one task of the run "
+    "(docs/meta.md, 'What a weight belongs to'); delete the key",
+}
+
+
 @dataclasses.dataclass
 class TaskConfig(Config):
-    """Where the meta-training tasks come from and how much data each gets (Algorithm 1 l. 3–8).
+    """The meta-training tasks and how much data each gets (Algorithm 1 lines 3–8).
 
-    A task is one battle layout (command post, airport, fire units), pinned for the task's
-    battles. ``source="random"`` draws K layouts from the task distribution of the ``random``
-    scenario (:func:`uavswarm.scenario.draw_layout`); ``source="scenarios"`` uses the named
-    ``scenarios`` (one per task slot, e.g. ``["train-1", "train-2"]``).
+    A task is one battle layout (command post, airport, fire units), pinned for all of the
+    task's battles. The K tasks are fixed for the whole run and task k owns the meta-weight
+    ``w_k`` (with its Adam moments) from the first meta step to the last, so eq. 20 can move it.
+    ``source="scenarios"`` uses the named ``scenarios`` (one per task, e.g. the paper's two
+    training scenarios ``["train-1", "train-2"]``); ``source="random"`` draws K layouts once,
+    at the start of the run, from the task distribution of the ``random`` scenario
+    (:meth:`ScenarioConfig.sample_task`, seeded by ``meta_train.seed``).
 
     Args:
-        source: ``"random"`` or ``"scenarios"``.
-        scenarios: the named scenarios when ``source="scenarios"`` (``len == meta.num_tasks``).
-        resample_every: draw a new batch of random layouts every this many meta-iterations
-            (1: every iteration, as Algorithm 1 line 3; 0: keep the first batch for the run).
-        reset_weights_on_resample: restart the meta-weights (and their moments) when the
-            layouts are re-drawn, so ``W_k`` always weighs the tasks it was learned on; with
-            ``False`` the weights belong to the exchangeable slots of the task batch.
+        source: ``"scenarios"`` or ``"random"``.
+        scenarios: the named scenarios when ``source="scenarios"`` (``len == meta.num_tasks``,
+            no repeats).
+        buffer_iterations: how many meta-iterations' worth of data a task's support and query
+            buffers hold: 1 (default) only the current iteration's, as Algorithm 1 (fresh buffers
+            every iteration); ``n > 1`` up to ``n`` iterations' transitions (the buffers live
+            across iterations and are checkpointed); 0 up to ``replay.capacity``.
         num_envs: parallel battles per task (the vectorized env's batch).
         support_frames: frames collected with ξ per task and iteration (Algorithm 1 line 5);
             a multiple of ``num_envs``.
@@ -157,12 +176,15 @@ class TaskConfig(Config):
         Traceback (most recent call last):
         ...
         uavswarm.config.ConfigError: support_frames=100 must be a multiple of num_envs=8
+        >>> TaskConfig.from_dict({"resample_every": 1}, where="tasks")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: tasks.resample_every was removed: the K tasks are fixed for the whole run, ...
     """
 
-    source: str = "random"
-    scenarios: tuple[str, ...] | list[str] = ()
-    resample_every: int = 1
-    reset_weights_on_resample: bool = True
+    source: str = "scenarios"
+    scenarios: tuple[str, ...] | list[str] = ("train-1", "train-2")
+    buffer_iterations: int = 1
     num_envs: int = 16
     support_frames: int = 2400
     query_frames: int = 2400
@@ -173,7 +195,10 @@ class TaskConfig(Config):
         check_choice("source", self.source, ("random", "scenarios"))
         if self.source == "scenarios" and not self.scenarios:
             raise ConfigError("source='scenarios' needs a non-empty scenarios list")
-        check_range("resample_every", self.resample_every, 0)
+        repeated = sorted({n for n in self.scenarios if self.scenarios.count(n) > 1})
+        if repeated:
+            raise ConfigError(f"scenarios repeats {repeated[0]!r}: each task owns one weight, name it once")
+        check_range("buffer_iterations", self.buffer_iterations, 0)
         check_range("num_envs", self.num_envs, 1)
         for key in ("support_frames", "query_frames"):
             value = getattr(self, key)
@@ -181,6 +206,16 @@ class TaskConfig(Config):
             if value % self.num_envs:
                 raise ConfigError(f"{key}={value} must be a multiple of num_envs={self.num_envs}")
         check_range("batch_size", self.batch_size, 1)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, where: str | None = None) -> "TaskConfig":
+        """As :meth:`Config.from_dict`, with a one-line explanation for keys that were removed."""
+        where = where or cls.__name__
+        if isinstance(data, Mapping):
+            for key, why in _REMOVED_TASK_KEYS.items():
+                if key in data:
+                    raise ConfigError(f"{where}.{key} was removed: {why}")
+        return super().from_dict(data, where=where)
 
 
 @dataclasses.dataclass

@@ -5,10 +5,14 @@ This module puts the generic :class:`~uavswarm.meta.MetaTrainer` on top of the M
 TorchRL :class:`~torchrl.collectors.Collector` per task, replay buffers from
 :func:`~uavswarm.maddpg.replay_factory.make_replay_buffer`) and the battle
 (:class:`~uavswarm.envs.SwarmEnv`). The meta-parameters ξ are every group's actor and
-centralized critic. One meta-iteration (:meth:`MetaMADDPGTrainer.iteration`):
+centralized critic. The K tasks are fixed for the run: the named training scenarios
+(``[tasks] source = "scenarios"``, by default train-1 and train-2, as in the paper's §5.1), or
+K layouts drawn once from the ``random`` scenario's task distribution
+(:class:`~uavswarm.meta.tasks.LayoutTaskSampler`). Task k owns the meta-weight ``w_k`` and its
+Adam moments for the whole run (keyed by the task's name), so eq. 20 accumulates evidence about
+that task over every meta step. One meta-iteration (:meth:`MetaMADDPGTrainer.iteration`):
 
-1. tasks: K battle layouts drawn from the ``random`` scenario's task distribution
-   (:class:`~uavswarm.meta.tasks.LayoutTaskSampler`), or the named training scenarios;
+1. fresh support and query buffers per task (unless ``tasks.buffer_iterations`` keeps data);
 2. per task, collect ``support_frames`` with ξ's exploration policy (Algorithm 1 line 5);
 3. ``meta_steps_per_iteration`` times: adapt ξ → ξ'_k by ``inner_steps`` gradient steps of the
    summed MADDPG losses on minibatches of task k's support data, with functional parameters
@@ -51,7 +55,6 @@ from uavswarm.maddpg.replay_factory import add_team_reward, make_replay_buffer, 
 from uavswarm.meta.config import MetaRecipeConfig
 from uavswarm.meta.tasks import LayoutTaskSampler, ScenarioTasks
 from uavswarm.meta.trainer import MetaTrainer
-from uavswarm.meta.weights import MetaWeights
 from uavswarm.scenario import ScenarioConfig, scenario_config
 
 __all__ = [
@@ -267,7 +270,7 @@ class MetaMADDPGTrainer:
             self.task_sampler: Any = LayoutTaskSampler(scenario_config("random", **overrides), seed=run.seed)
         else:
             self.task_sampler = ScenarioTasks(recipe.tasks.scenarios, **overrides)
-        first = self.task_sampler(K)
+        first = self.task_sampler(K)  # the run's K tasks, drawn once
         self._envs = [
             self.env_factory(first[k], recipe.tasks.num_envs, self._env_seed(0, k), self.device) for k in range(K)
         ]
@@ -278,15 +281,15 @@ class MetaMADDPGTrainer:
             exploration=recipe.exploration,
             device=self.device,
         )
+        self.tasks: list[MADDPGTask] = [self._make_task(first[k], k) for k in range(K)]
         self.meta = MetaTrainer(
             {"actor": self.learner.actors, "critic": self.learner.critics},
-            self.task_sampler,
+            self.tasks,  # the same K task objects every meta step: W_k is task k's weight
             self._support_loss,
             self._query_loss,
             recipe.meta,
+            task_keys=self.task_names,
         )
-        self.tasks: list[MADDPGTask] = [self._make_task(first[k], k) for k in range(K)]
-        self._tasks_age = 0  # iterations the current tasks have been used for
         self.iteration_count = 0
         self.frames = 0
         self.history: list[dict[str, float]] = []
@@ -297,9 +300,14 @@ class MetaMADDPGTrainer:
         # A fixed function of (seed, iteration, slot): a resumed run re-seeds its envs identically.
         return (self.recipe.meta_train.seed * 1_000_003 + iteration * 7919 + slot) % (2**31)
 
+    @property
+    def task_names(self) -> list[str]:
+        """The names of the run's K tasks, in weight order (``W_k`` is ``task_names[k]``'s weight)."""
+        return [t.scenario.name for t in self.tasks]
+
     def _buffer_capacity(self, frames: int) -> int:
-        every = self.recipe.tasks.resample_every
-        keep = frames if every == 1 else (frames * every if every > 0 else self.recipe.replay.capacity)
+        n = self.recipe.tasks.buffer_iterations
+        keep = frames if n == 1 else (frames * n if n > 0 else self.recipe.replay.capacity)
         return max(min(keep, self.recipe.replay.capacity), self.recipe.tasks.batch_size)
 
     def _make_buffer(self, frames: int):
@@ -364,23 +372,15 @@ class MetaMADDPGTrainer:
             task.query_collected = True
         return self._loss_on(task.query, params)
 
-    def _maybe_resample(self) -> None:
-        every = self.recipe.tasks.resample_every
-        if self.iteration_count == 0 or every == 0 or self._tasks_age < every:
-            return
-        scenarios = self.meta.sample_tasks()
-        self.tasks = [self._make_task(s, k) for k, s in enumerate(scenarios)]
-        self._tasks_age = 0
-        if self.recipe.tasks.reset_weights_on_resample:
-            mw = self.meta.meta_weights
-            self.meta.meta_weights = MetaWeights(mw.num_weights, mw.config, device=self.device)
-
     # ------------------------------------------------------------------ the loop
     def iteration(self) -> dict[str, float]:
         """One meta-iteration of Algorithm 1 (see the module docstring); returns its summary."""
-        self._maybe_resample()
         recipe = self.recipe
         for k, task in enumerate(self.tasks):
+            if not self._persistent_buffers() and self.iteration_count > 0:
+                # this iteration's data only (Algorithm 1): the task, its env and its weight stay
+                task.support = self._make_buffer(recipe.tasks.support_frames)
+                task.query = self._make_buffer(recipe.tasks.query_frames)
             task.env.set_seed(self._env_seed(self.iteration_count, k))
             task.query_collected = False
             task.stats = {}
@@ -395,7 +395,6 @@ class MetaMADDPGTrainer:
                     if name != "iteration":
                         self.logger.log_scalar(f"meta/{name}", value, step=self.meta.iteration)
         self.iteration_count += 1
-        self._tasks_age += 1
         last = steps[-1]
         summary: dict[str, float] = {
             "iteration": float(self.iteration_count),
@@ -488,7 +487,7 @@ class MetaMADDPGTrainer:
 
     # ------------------------------------------------------------------ checkpoints
     def _persistent_buffers(self) -> bool:
-        return self.recipe.tasks.resample_every != 1
+        return self.recipe.tasks.buffer_iterations != 1
 
     def state_dict(self) -> dict[str, Any]:
         """Everything a resumed run needs (tensors and plain containers only)."""
@@ -498,7 +497,6 @@ class MetaMADDPGTrainer:
             "meta": self.meta.state_dict(),
             "iteration": self.iteration_count,
             "frames": self.frames,
-            "tasks_age": self._tasks_age,
             "tasks": [t.scenario.to_dict() for t in self.tasks],
             "history": [dict(h) for h in self.history],
             "rng": get_rng_state(),
@@ -512,8 +510,10 @@ class MetaMADDPGTrainer:
         self.meta.load_state_dict(state["meta"])
         self.iteration_count = int(state["iteration"])
         self.frames = int(state["frames"])
-        self._tasks_age = int(state["tasks_age"])
-        self.tasks = [self._make_task(ScenarioConfig.from_dict(d), k) for k, d in enumerate(state["tasks"])]
+        # The same task objects (the meta-trainer holds them), on the checkpoint's layouts.
+        for k, saved in enumerate(state["tasks"]):
+            fresh = self._make_task(ScenarioConfig.from_dict(saved), k)
+            self.tasks[k].scenario, self.tasks[k].support, self.tasks[k].query = fresh.scenario, fresh.support, fresh.query
         self.history = [dict(h) for h in state["history"]]
         set_rng_state(state["rng"])
 

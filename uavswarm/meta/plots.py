@@ -35,33 +35,42 @@ def _save(plt, fig, path: str | Path) -> Path:
     return path
 
 
-def plot_weights(weights: torch.Tensor | Sequence[Sequence[float]], path: str | Path, *, title: str = "") -> Path:
-    """Plot the normalized task weights ``W_k`` against the meta step; one line per slot k.
+def plot_weights(
+    weights: torch.Tensor | Sequence[Sequence[float]],
+    path: str | Path,
+    *,
+    title: str = "",
+    labels: Sequence[str] | None = None,
+) -> Path:
+    """Plot the normalized task weights ``W_k`` against the meta step; one line per task k.
 
     Args:
         weights: ``(meta_steps, K)`` (``MetaTrainer.weights_history``).
         path: the PNG to write.
         title: figure title.
-        bounds: ``(low, high)`` the metric cannot leave (e.g. ``(0, 100)`` for a success
-            rate); the std band is clipped to it.
+        labels: the K task names (e.g. ``MetaMADDPGTrainer.task_names``), shown in the legend.
 
     Returns:
         the path written.
 
     Examples:
         >>> import tempfile, os
-        >>> p = plot_weights(torch.tensor([[0.5, 0.5], [0.45, 0.55]]), os.path.join(tempfile.mkdtemp(), "w.png"))
+        >>> p = plot_weights(torch.tensor([[0.5, 0.5], [0.45, 0.55]]), os.path.join(tempfile.mkdtemp(), "w.png"),
+        ...                  labels=["train-1", "train-2"])
         >>> p.suffix
         '.png'
     """
     W = torch.as_tensor(weights, dtype=torch.float64)
     if W.ndim != 2 or W.shape[0] == 0:
         raise ValueError(f"weights must have shape (meta_steps, K) with at least one step, got {tuple(W.shape)}")
+    if labels is not None and len(labels) != W.shape[1]:
+        raise ValueError(f"labels has {len(labels)} names for {W.shape[1]} task weights")
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.5), dpi=100)
     steps = torch.arange(1, W.shape[0] + 1)
     for k in range(W.shape[1]):
-        ax.plot(steps.numpy(), W[:, k].numpy(), label=f"$W_{k}$", lw=1.2, marker="o" if W.shape[0] <= 40 else None, ms=3)
+        name = f"$W_{k}$" if labels is None else f"$W_{k}$ ({labels[k]})"
+        ax.plot(steps.numpy(), W[:, k].numpy(), label=name, lw=1.2, marker="o" if W.shape[0] <= 40 else None, ms=3)
     ax.axhline(1.0 / W.shape[1], color="grey", lw=0.8, ls="--", label="uniform (MAML)")
     ax.set_xlabel("meta step")
     ax.set_ylabel("normalized task weight $W_k$")

@@ -44,9 +44,11 @@ class MetaTrainer:
        (Algorithm 1 updates the weights before the meta update, line 15 before line 17);
     5. ``meta_optimizer`` steps ξ on ``Σ_k W_k L_k`` (eq. 19), backpropagated through step 2.
 
-    ``W_k`` belongs to the k-th *slot* of the task batch. With a fixed list of tasks (e.g. the
-    two training scenarios) slot k is always the same task and ``W_k`` is that task's weight;
-    with i.i.d. random tasks the slots are exchangeable and the weights mostly drift.
+    ``W_k`` belongs to the k-th *slot* of the task batch, and the weights, their moments and
+    ``t`` persist for the whole run (Algorithm 1's ``t`` runs over all meta steps). With a fixed
+    list of tasks (e.g. the two training scenarios; name them with ``task_keys``) slot k is
+    always the same task and ``W_k`` is that task's learned weight; a sampler that draws new
+    tasks every step makes the slots exchangeable, and the weights then mostly drift.
 
     MAML-MADDPG is ``weighting="uniform"`` (fixed, equal weights); first-order MAML is
     ``first_order=True``.
@@ -66,6 +68,8 @@ class MetaTrainer:
         optimizer: a torch optimizer over ``module``'s parameters, replacing the one the
             config describes (``meta_optimizer``, ``meta_lr``); e.g. one with per-group rates.
         meta_weights: a :class:`MetaWeights` replacing the one built from ``config.weights``.
+        task_keys: names of the K tasks of a fixed task list, in order; the weights are keyed
+            by them (:attr:`MetaWeights.keys`), so a checkpoint of other tasks is refused.
 
     Examples:
         >>> torch.manual_seed(0)
@@ -94,6 +98,7 @@ class MetaTrainer:
         *,
         optimizer: torch.optim.Optimizer | None = None,
         meta_weights: MetaWeights | None = None,
+        task_keys: Sequence[str] | None = None,
         **overrides: Any,
     ) -> None:
         config = config if config is not None else MetaTrainerConfig()
@@ -135,7 +140,9 @@ class MetaTrainer:
             wcfg = config.weights
             if config.weighting == "uniform":
                 wcfg = wcfg.replace(uniform=True)
-            meta_weights = MetaWeights(config.num_tasks, wcfg, device=device)
+            meta_weights = MetaWeights(config.num_tasks, wcfg, device=device, keys=task_keys)
+        elif task_keys is not None:
+            raise ValueError("task_keys names the weights MetaTrainer builds: give it to the MetaWeights passed instead")
         if meta_weights.num_weights != config.num_tasks:
             raise ConfigError(
                 f"num_tasks={config.num_tasks} but meta_weights has {meta_weights.num_weights} weights"

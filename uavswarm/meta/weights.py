@@ -5,12 +5,15 @@ The meta-objective of MW-MADDPG is the weighted sum ``Σ_k W_k L_k`` of the K po
 raw weights ``w_k``, computes their gradient (eq. 20) from the K losses and moves them with the
 Adam-like step of Algorithm 1, keeping them positive. It knows nothing of networks or
 environments: it takes a vector of K losses and returns K normalized weights, so it serves the
-meta-trainer (:mod:`uavswarm.meta.trainer`) and any other weighted multi-task objective.
+meta-trainer (:mod:`uavswarm.meta.trainer`) and any other weighted multi-task objective. The
+weights, their moments and ``t`` persist across steps (Algorithm 1's ``t`` counts the steps of
+the whole meta-training), so weight k must always be stepped with the loss of the same task k;
+``keys`` names those tasks, and a checkpoint of other tasks is refused.
 """
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import torch
 
@@ -72,16 +75,23 @@ class MetaWeights:
         config: a :class:`MetaWeightsConfig` (defaults: Table 3).
         device: where the weights live.
         dtype: their dtype (float64 by default: weights move by ~``lr`` per step).
+        keys: the identity of each of the K tasks (e.g. scenario names), ``None`` for
+            anonymous slots; kept in :meth:`state_dict`, and :meth:`load_state_dict` refuses
+            the weights of other tasks.
         **overrides: fields of ``config`` to replace, e.g. ``lr=0.01``.
 
     Examples:
-        >>> mw = MetaWeights(2, lr=0.1)
+        >>> mw = MetaWeights(2, init=1.0, lr=0.1, keys=["train-1", "train-2"])
         >>> W = mw.step(torch.tensor([2.0, 1.0]))   # task 0 is worse: its weight drops
         >>> [round(x, 4) for x in W.tolist()]
         [0.45, 0.55]
-        >>> mw2 = MetaWeights(2, lr=0.1); mw2.load_state_dict(mw.state_dict())
+        >>> mw2 = MetaWeights(2, init=1.0, lr=0.1, keys=["train-1", "train-2"]); mw2.load_state_dict(mw.state_dict())
         >>> torch.equal(mw2.step(torch.tensor([2.0, 1.0])), mw.step(torch.tensor([2.0, 1.0])))
         True
+        >>> MetaWeights(2, keys=["test-1", "test-2"]).load_state_dict(mw.state_dict())
+        Traceback (most recent call last):
+        ...
+        ValueError: MetaWeights state_dict holds the weights of tasks ['train-1', 'train-2'], not of ['test-1', 'test-2']
     """
 
     def __init__(
@@ -91,10 +101,16 @@ class MetaWeights:
         *,
         device: torch.device | str | None = None,
         dtype: torch.dtype = torch.float64,
+        keys: Sequence[str] | None = None,
         **overrides: Any,
     ) -> None:
         if isinstance(num_weights, bool) or not isinstance(num_weights, int) or num_weights < 1:
             raise ValueError(f"num_weights={num_weights!r} must be an int >= 1")
+        if keys is not None:
+            keys = [str(k) for k in keys]
+            if len(keys) != num_weights or len(set(keys)) != num_weights:
+                raise ValueError(f"keys={keys!r} must name each of the {num_weights} tasks once")
+        self.keys: list[str] | None = keys
         config = config if config is not None else MetaWeightsConfig()
         if overrides:
             config = config.replace(**overrides)
@@ -174,23 +190,32 @@ class MetaWeights:
         return self.normalized()
 
     def state_dict(self) -> dict[str, Any]:
-        """Weights, moments and step count (copies), enough to continue exactly."""
-        return {
+        """Weights, moments, step count (copies) and task keys, enough to continue exactly."""
+        state = {
             "weights": self._w.clone(),
             "exp_avg": self._exp_avg.clone(),
             "exp_avg_sq": self._exp_avg_sq.clone(),
             "step": self._step,
         }
+        if self.keys is not None:
+            state["keys"] = list(self.keys)
+        return state
 
     def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
         """Restore :meth:`state_dict` output; shapes must match ``num_weights``.
 
         Args:
-            state_dict: a mapping with ``weights``, ``exp_avg``, ``exp_avg_sq`` and ``step``.
+            state_dict: a mapping with ``weights``, ``exp_avg``, ``exp_avg_sq`` and ``step``
+                (and ``keys``: when both it and this instance name their tasks, they must agree).
         """
         missing = [k for k in ("weights", "exp_avg", "exp_avg_sq", "step") if k not in state_dict]
         if missing:
             raise KeyError(f"MetaWeights state_dict is missing {missing[0]!r}")
+        saved_keys = state_dict.get("keys")
+        if saved_keys is not None and self.keys is not None and list(saved_keys) != self.keys:
+            raise ValueError(
+                f"MetaWeights state_dict holds the weights of tasks {list(saved_keys)!r}, not of {self.keys!r}"
+            )
         for key in ("weights", "exp_avg", "exp_avg_sq"):
             value = torch.as_tensor(state_dict[key])
             if value.shape != (self.num_weights,):
@@ -211,6 +236,7 @@ class MetaWeights:
         return self
 
     def __repr__(self) -> str:
-        W = ", ".join(f"{x:.4f}" for x in self.normalized().tolist())
-        mode = "uniform" if self.uniform else f"lr={self.config.lr}"
-        return f"MetaWeights(K={self.num_weights}, {mode}, t={self._step}, W=[{W}])"
+        names = self.keys or [str(k) for k in range(self.num_weights)]
+        W = ", ".join(f"{n}: {x:.4f}" for n, x in zip(names, self.normalized().tolist()))
+        mode = "uniform" if self.uniform else f"lr={self.config.lr}, init={self.config.init}"
+        return f"MetaWeights(K={self.num_weights}, {mode}, t={self._step}, W={{{W}}})"
