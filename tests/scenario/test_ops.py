@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from uavswarm.scenario.ops import amin_short, float_mask, stack_last
+from uavswarm.scenario.ops import amin_short, float_mask, mask_zero, stack_last
 
 
 def test_float_mask_equals_cast():
@@ -44,3 +44,19 @@ def test_amin_short_propagates_nan_like_amin():
     x = torch.tensor([[1.0, float("nan"), 3.0], [0.0, 2.0, -1.0]])
     assert torch.equal(amin_short(x, 1).isnan(), x.amin(1).isnan())
     assert amin_short(x, 1)[1].item() == -1.0
+
+
+def test_mask_zero_is_the_product_for_finite_values_and_stops_nan():
+    """For finite x, mask_zero(m, x) has the bits of x * m (signed zeros included); where m is
+    false a NaN or an infinity becomes a zero, where the product would give NaN."""
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(64, 7, 9, generator=g)
+    mask = torch.rand(64, 7, 1, generator=g) > 0.5
+    got = mask_zero(mask, x)
+    assert torch.equal(got.view(torch.int32), (x * float_mask(mask)).view(torch.int32))
+    bad = torch.tensor([float("nan"), float("inf"), -float("inf"), -1.0])
+    hidden = mask_zero(torch.zeros(4, dtype=torch.bool), bad)
+    assert torch.equal(hidden, torch.zeros(4)) and torch.signbit(hidden).tolist() == [False, False, True, True]
+    assert (bad * 0.0).isnan().tolist()[:3] == [True, True, True]  # what a product would have given
+    shown = mask_zero(torch.ones(4, dtype=torch.bool), bad)
+    assert shown.isnan()[0] and torch.equal(shown[1:], bad[1:])

@@ -2,8 +2,9 @@
  *
  * Exactly the arithmetic of the PyTorch reference (observe._observe_and_state_torch): the same
  * float32 products in the same order, distances as sqrt(dx*dx + dy*dy) compared with the
- * observer's range, and masks applied as multiplications by 1.0 or 0.0 (so a masked negative
- * value is -0.0, as there). cos and sin of the headings are taken by PyTorch and passed in, so
+ * observer's range, and masks applied as selects (ops.mask_zero): a masked value becomes a zero
+ * with its own sign, which is what a product by 0.0 gives for a finite value, while a masked
+ * NaN or inf becomes +-0.0 instead of NaN. cos and sin of the headings are taken by PyTorch and passed in, so
  * that they are PyTorch's own values. Built with -ffp-contract=off: no fused multiply-add.
  * uavswarm/scenario/native.py compiles and loads this file; the tests compare both paths bit
  * for bit.
@@ -12,6 +13,15 @@
  */
 #include <math.h>
 #include <stdint.h>
+
+/* x where m (0 or 1) holds, else a zero with the sign of x, i.e. copysignf(0, x): never a
+ * product (NaN * 0 is NaN). Branch-free: the bits of x AND all ones, or AND the sign bit alone
+ * (a data-dependent branch per value would be mispredicted half the time). */
+static inline float mask_zero(int m, float x) {
+    union { float f; uint32_t u; } v = {x};
+    v.u &= 0x80000000u | (0u - (uint32_t)m);
+    return v.f;
+}
 
 #define U 7
 #define ND 4
@@ -57,9 +67,8 @@ void uavswarm_observe(const Inputs *in, const Params *p, int64_t b0, int64_t b1,
         const float *ch = in->cos_h + b * U, *sh = in->sin_h + b * U, *sp = in->speed + b * U;
         const float *last = in->last + b * U * 3;
         const uint8_t *alive = in->alive + b * U;
-        float alive_f[U], feat[U][OTHER];
+        float feat[U][OTHER];
         for (int j = 0; j < U; j++) {
-            alive_f[j] = alive[j] ? 1.0f : 0.0f;
             feat[j][0] = 1.0f;
             feat[j][1] = pos[2 * j] * s;
             feat[j][2] = pos[2 * j + 1] * s;
@@ -86,35 +95,35 @@ void uavswarm_observe(const Inputs *in, const Params *p, int64_t b0, int64_t b1,
         const int64_t *launched = in->sam_launched + b * F, *sam_left = in->sam_left + b * F;
         float fu[F * FU];
         for (int k = 0; k < F; k++) {
-            const float kn = known[k] ? 1.0f : 0.0f;
+            const int kn = known[k] != 0;
             float *r = fu + k * FU;
-            r[0] = 1.0f * kn;
-            r[1] = (fpos[2 * k] * s) * kn;
-            r[2] = (fpos[2 * k + 1] * s) * kn;
-            r[3] = (on[k] && !dead[k] ? 1.0f : 0.0f) * kn;
-            r[4] = ((float)launched[k] * p->inv_salvo) * kn;
-            r[5] = (dead[k] ? 1.0f : 0.0f) * kn;
+            r[0] = mask_zero(kn, 1.0f);
+            r[1] = mask_zero(kn, fpos[2 * k] * s);
+            r[2] = mask_zero(kn, fpos[2 * k + 1] * s);
+            r[3] = mask_zero(kn, on[k] && !dead[k] ? 1.0f : 0.0f);
+            r[4] = mask_zero(kn, (float)launched[k] * p->inv_salvo);
+            r[5] = mask_zero(kn, dead[k] ? 1.0f : 0.0f);
         }
 
         float *o = obs + b * U * OBS;
         float *g = gstate + b * STATE;
         for (int i = 0; i < U; i++, o += OBS) {
-            const float a = alive_f[i];
+            const int a = alive[i] != 0;
             float arm = 0.0f, atg = 0.0f;
             if (i >= ND) {
                 arm = (float)in->arm[b * NA + i - ND] * p->inv_arm;
                 atg = (float)in->atg[b * NA + i - ND] * p->inv_atg;
             }
-            o[0] = feat[i][1] * a;
-            o[1] = feat[i][2] * a;
-            o[2] = feat[i][3] * a;
-            o[3] = feat[i][4] * a;
-            o[4] = feat[i][5] * a;
-            o[5] = arm * a;
-            o[6] = atg * a;
-            o[7] = 1.0f * a;
-            o[8] = step_frac * a;
-            for (int c = 0; c < 6; c++) o[9 + c] = strategic[c] * a;
+            o[0] = mask_zero(a, feat[i][1]);
+            o[1] = mask_zero(a, feat[i][2]);
+            o[2] = mask_zero(a, feat[i][3]);
+            o[3] = mask_zero(a, feat[i][4]);
+            o[4] = mask_zero(a, feat[i][5]);
+            o[5] = mask_zero(a, arm);
+            o[6] = mask_zero(a, atg);
+            o[7] = mask_zero(a, 1.0f);
+            o[8] = mask_zero(a, step_frac);
+            for (int c = 0; c < 6; c++) o[9 + c] = mask_zero(a, strategic[c]);
             for (int c = 0; c < USTATE; c++) g[i * USTATE + c] = o[c];
 
             const float xi = pos[2 * i], yi = pos[2 * i + 1], range = in->uav_range[i];
@@ -123,11 +132,11 @@ void uavswarm_observe(const Inputs *in, const Params *p, int64_t b0, int64_t b1,
                 if (j == i) continue;
                 const float dx = xi - pos[2 * j], dy = yi - pos[2 * j + 1];
                 const float d = sqrtf(dx * dx + dy * dy);
-                const float vis = ((d <= range) ? 1.0f : 0.0f) * alive_f[j] * a;
-                for (int c = 0; c < OTHER; c++) slot[c] = feat[j][c] * vis;
+                const int vis = (d <= range) & (alive[j] != 0) & a;  /* a NaN distance compares false */
+                for (int c = 0; c < OTHER; c++) slot[c] = mask_zero(vis, feat[j][c]);
                 slot += OTHER;
             }
-            for (int c = 0; c < F * FU; c++) slot[c] = fu[c] * a;
+            for (int c = 0; c < F * FU; c++) slot[c] = mask_zero(a, fu[c]);
         }
 
         /* global state: the UAV columns were written above; fire units, strategic, step */

@@ -19,7 +19,8 @@ state (for centralized critics) holds everything, including what red has not loc
 one C loop over the battles (:mod:`uavswarm.scenario.native`, ≈ 4× faster at 4096 battles);
 :func:`observe_and_state_torch` is the same in PyTorch, the reference the kernel is tested
 against bit for bit and the path on other devices. There each block is built small and
-contiguous, already masked (dead UAVs, invisible UAVs, unlocated fire units),
+contiguous, already masked (dead UAVs, invisible UAVs, unlocated fire units; every mask a
+select, never a product, so no NaN or inf of a masked value can come through),
 and the wide observation tensor is written once, by one ``cat``; on CPU a strided write into
 it touches all of its cache lines, and broadcasting over the tiny trailing dimensions of these
 tensors costs more than the arithmetic.
@@ -32,7 +33,7 @@ import torch
 from uavswarm.scenario.config import N_DETECT, N_FIRE_UNITS, N_UAV
 from uavswarm.scenario.native import available as native_available
 from uavswarm.scenario.native import native_observe_and_state
-from uavswarm.scenario.ops import float_mask, stack_last
+from uavswarm.scenario.ops import float_mask, mask_zero, stack_last
 from uavswarm.scenario.state import BattleConstants, BattleState
 
 __all__ = ["observe", "global_state", "observe_and_state", "observe_and_state_torch", "OWN_DIM", "OTHER_DIM", "FIRE_UNIT_DIM", "OBS_DIM", "STATE_DIM"]
@@ -102,7 +103,7 @@ def observe_and_state_torch(state: BattleState, const: BattleConstants) -> tuple
     dev = state.uav_pos.device
     f32 = torch.float32
     alive_f = float_mask(state.uav_alive)  # (B, U); float: index_select on bool is several times slower
-    alive_col = alive_f.unsqueeze(-1)  # (B, U, 1)
+    alive_col = state.uav_alive.unsqueeze(-1)  # (B, U, 1) bool
 
     # per-UAV feature table (B, U, 9): 1, x, y, cos φ, sin φ, v, a^{t-1} (the "other UAV" block
     # before masking; its columns 1-5 also start the own block). Small and contiguous: every
@@ -124,12 +125,14 @@ def observe_and_state_torch(state: BattleState, const: BattleConstants) -> tuple
     own[:, :N_DETECT, 5:7] = 0.0
     torch.mul(state.arm_left, 1.0 / max(cfg.arm_per_uav, 1), out=own[:, N_DETECT:, 5])
     torch.mul(state.atg_left, 1.0 / max(cfg.atg_per_uav, 1), out=own[:, N_DETECT:, 6])
-    own[..., 7] = 1.0  # alive (times the alive mask below)
+    own[..., 7] = 1.0  # alive (masked below)
     step_frac = state.step.to(f32).mul_(1.0 / cfg.max_steps)  # (B,)
     own[..., 8] = step_frac.unsqueeze(1)
     strategic = _strategic(state, scale)  # (B, 6)
     own[..., OWN_DIM:] = strategic.unsqueeze(1)
-    own.mul_(alive_col)
+    # every mask is a select (mask_zero), never a product: a NaN or an inf in a masked value
+    # must not come through as NaN (bit for bit the product for finite values)
+    own = mask_zero(alive_col, own)
 
     # the other UAVs j != i, visible iff both alive and j within i's detection range
     dist = torch.cdist(state.uav_pos, state.uav_pos, compute_mode="donot_use_mm_for_euclid_dist")
@@ -138,9 +141,15 @@ def observe_and_state_torch(state: BattleState, const: BattleConstants) -> tuple
     visible = torch.le(dist, const.observer_range, out=torch.empty_like(dist))  # (B, U·(U-1)) 0/1
     visible *= torch.index_select(alive_f, 1, const.other_index.view(-1))
     visible *= torch.index_select(alive_f, 1, const.self_index)
-    # whole 9-float rows of the table (much cheaper than selecting single columns), masked in place
-    # (out of place: on CPU about 20 % faster than masking the selection in place)
-    others = torch.mul(torch.index_select(feat, 1, const.other_index.view(-1)), visible.unsqueeze(-1))  # (B, U·(U-1), 9)
+    # whole 9-float rows (much cheaper than selecting single columns), masked by the selection
+    # itself: rows b·U + j of the table, or of its signed zeros (mask_zero's values) where j is
+    # hidden, in one index_select; faster than any elementwise select over the (B, 42, 9) block
+    n_rows = b * N_UAV
+    table = feat.view(n_rows, OTHER_DIM)
+    table = torch.cat((table, torch.copysign(torch.zeros((), device=dev), table)), 0)  # (2·B·U, 9)
+    row = torch.arange(0, n_rows, N_UAV, device=dev).unsqueeze(1) + const.other_index.view(-1)  # (B, U·(U-1))
+    row += (visible == 0.0).to(torch.int64).mul_(n_rows)
+    others = torch.index_select(table, 0, row.view(-1))  # (B·U·(U-1), 9)
 
     # the fire units from the shared red picture, all zeros for units red has not located
     known = state.fire_unit_known
@@ -150,8 +159,8 @@ def observe_and_state_torch(state: BattleState, const: BattleConstants) -> tuple
     fu[..., 3] = float_mask(state.radar_emitting)
     torch.mul(state.sam_launched, 1.0 / cfg.salvo_max, out=fu[..., 4])
     fu[..., 5] = float_mask(state.radar_destroyed)
-    fu.mul_(float_mask(known).unsqueeze(-1))
-    fu_rows = fu.view(b, 1, N_FIRE_UNITS * FIRE_UNIT_DIM) * alive_col  # (B, U, 18)
+    fu = mask_zero(known.unsqueeze(-1), fu)
+    fu_rows = mask_zero(alive_col, fu.view(b, 1, N_FIRE_UNITS * FIRE_UNIT_DIM))  # (B, U, 18)
 
     obs = torch.cat((own, others.view(b, N_UAV, -1), fu_rows), -1)  # (B, U, OBS_DIM)
 

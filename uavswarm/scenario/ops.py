@@ -4,7 +4,9 @@ At 4096 battles most tensors of :mod:`uavswarm.scenario` are ``(B, 3)`` or ``(B,
 tens of thousands of elements, where the kernel PyTorch picks matters more than the arithmetic.
 Each function here gives exactly the result of the obvious call (bit for bit, so seeded
 rollouts do not change) through a kernel that is several times faster on CPU, measured at
-``B = 4096`` on one thread. They work on any device.
+``B = 4096`` on one thread. They work on any device. :func:`mask_zero` is the one mask of the
+observations: a select, never a product (a product by a 0/1 mask turns a masked NaN or
+infinity into NaN, and would let one bad value reach every observation).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["float_mask", "stack_last", "amin_short"]
+__all__ = ["float_mask", "mask_zero", "stack_last", "amin_short"]
 
 
 def float_mask(mask: torch.Tensor) -> torch.Tensor:
@@ -30,6 +32,28 @@ def float_mask(mask: torch.Tensor) -> torch.Tensor:
     if mask.dtype == torch.bool:
         mask = mask.view(torch.uint8)
     return mask.to(torch.float32)
+
+
+def mask_zero(mask: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``x`` where ``mask`` holds, else a zero with the sign of ``x``: a select, never a product.
+
+    For finite ``x`` this is bit for bit ``x * float_mask(mask)`` (a product by zero is a zero
+    with the factor's sign), so switching to it changes no finite output; where the mask is
+    false a NaN or an infinity becomes ``±0.0`` (the product would give NaN).
+
+    Args:
+        mask: bool, broadcastable to ``x``.
+        x: float tensor.
+
+    Returns:
+        a new tensor of ``x``'s shape.
+
+    Examples:
+        >>> x = torch.tensor([float("nan"), -2.0, 3.0])
+        >>> mask_zero(torch.tensor([False, False, True]), x).tolist()
+        [0.0, -0.0, 3.0]
+    """
+    return torch.where(mask, x, torch.copysign(torch.zeros((), dtype=x.dtype, device=x.device), x))
 
 
 def stack_last(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
