@@ -28,14 +28,14 @@ def uniforms(const, batch=1, fill=0.5, **cols):
     return u
 
 
-def step(state, const, turn=0.0, accel=0.0, choice=0, u=None):
+def step(state, const, turn=0.0, accel=0.0, choice=0, u=None, **kwargs):
     b = state.batch_size[0]
     turn = torch.as_tensor(turn, dtype=torch.float32).expand(b, 7).clone()
     accel = torch.as_tensor(accel, dtype=torch.float32).expand(b, 7).clone()
     choice = torch.as_tensor(choice, dtype=torch.long).expand(b, 3).clone()
     if u is None:
         u = uniforms(const, b)
-    return battle_step(state, const, turn, accel, choice, u)
+    return battle_step(state, const, turn, accel, choice, u, **kwargs)
 
 
 def far_red(const, batch=1):

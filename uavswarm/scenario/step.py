@@ -16,7 +16,9 @@ Order within a step (all battles at once, no loop over battles or UAVs):
    ``max_steps``.
 
 All randomness comes from one ``(B, N_RANDOM)`` tensor of uniforms the caller draws, so a step
-is a deterministic function of its inputs (tests set the uniforms by hand).
+is a deterministic function of its inputs (tests set the uniforms by hand). With
+``record_events=True`` the step also reports what happened in it (:mod:`~uavswarm.scenario.events`),
+from the same intermediate results; the battle itself is the same either way.
 """
 
 from __future__ import annotations
@@ -26,13 +28,14 @@ import math
 import torch
 
 from uavswarm.scenario.blue import blue_doctrine
+from uavswarm.scenario.events import battle_events
 from uavswarm.scenario.config import N_ATTACK, N_DETECT, N_FIRE_UNITS, N_TARGETS, N_UAV
 from uavswarm.scenario.kinematics import move_uavs
-from uavswarm.scenario.ops import float_mask, stack_last
+from uavswarm.scenario.ops import mask_zero, stack_last
 from uavswarm.scenario.rewards import distance_shaping, shaping_distance, team_event_reward, uav_rewards
 from uavswarm.scenario.sensing import blue_alert, pairwise_distance, update_red_knowledge
 from uavswarm.scenario.state import BattleConstants, BattleState, state_from_fields
-from uavswarm.scenario.weapons import advance_sam_missiles, launch_sam_missiles, red_fire
+from uavswarm.scenario.weapons import advance_sam_missiles, launch_sam_missiles, red_fire, shot_hits
 
 __all__ = ["battle_step", "random_layout", "n_random"]
 
@@ -72,6 +75,8 @@ def battle_step(
     accel: torch.Tensor,
     target_choice: torch.Tensor,
     uniforms: torch.Tensor,
+    *,
+    record_events: bool = False,
 ) -> tuple[BattleState, dict[str, torch.Tensor]]:
     """Advance ``B`` battles by one step.
 
@@ -82,13 +87,17 @@ def battle_step(
         accel: ``(B, U)`` normalized acceleration in ``[-1, 1]``.
         target_choice: ``(B, A)`` int64 target numbers of the attack UAVs (``TARGET_NAMES``).
         uniforms: ``(B, n_random(const))`` uniforms in ``[0, 1)``.
+        record_events: also return the step's event record under ``"events"`` (a dict of
+            :data:`~uavswarm.scenario.events.EVENT_KEYS` tensors; see
+            :func:`~uavswarm.scenario.events.battle_events`). Off, nothing extra is computed.
 
     Returns:
         the new state and a dict of per-step outcomes: ``reward (B, U)``, ``team_reward (B,)``,
         ``shaping (B, U)``, ``terminated``, ``truncated``, ``win`` ``(B,)`` bool, and the events
         ``command_post_destroyed_now``, ``airport_destroyed_now`` (bool), ``radars_destroyed_now``,
         ``detect_lost_now``, ``attack_lost_now`` (int64), all ``(B,)``, and ``alive_before (B, U)``
-        bool, who was alive at the start of the step (who gets a reward).
+        bool, who was alive at the start of the step (who gets a reward); with
+        ``record_events``, also ``events``.
 
     Examples:
         >>> from uavswarm.scenario import ScenarioConfig, initial_state
@@ -190,12 +199,13 @@ def battle_step(
     reward = uav_rewards(team, shaping, alive0)
 
     # (ϖ/ϖ_max, u/u_max, M/5) of this step, zeros for UAVs dead at its start; columns masked
-    # at (B, U) size before the stack (a broadcast over the trailing 3 is slower on CPU)
-    alive0_f = float_mask(alive0)
+    # (a select, never a product) at (B, U) size before the stack (a broadcast over the
+    # trailing 3 is slower on CPU)
     choice_col = torch.zeros((b, N_UAV), device=pos.device)
     choice_col[:, N_DETECT:] = target_choice.float() / (N_TARGETS - 1)
     last_action = stack_last(
-        (turn.clamp(-1.0, 1.0) * alive0_f, accel.clamp(-1.0, 1.0) * alive0_f, choice_col.mul_(alive0_f))
+        (mask_zero(alive0, turn.clamp(-1.0, 1.0)), mask_zero(alive0, accel.clamp(-1.0, 1.0)),
+         mask_zero(alive0, choice_col))
     )
 
     new_state = state_from_fields(
@@ -216,4 +226,12 @@ def battle_step(
         "airport_destroyed_now": ap_now, "radars_destroyed_now": radars_now,
         "detect_lost_now": detect_lost, "attack_lost_now": attack_lost, "alive_before": alive0,
     }
+    if record_events:
+        outcome["events"] = battle_events(
+            shots=shots, hit=shot_hits(shots["fired"], uniforms[:, cols["red_fire"]], cfg.hit_prob),
+            known_before=state.fire_unit_known, known=known, alerted_before=state.fire_unit_alerted,
+            alerted=alerted, radar_on_before=radar_on0, radar_on=blue["radar_on"], radar_destroyed=radar_destroyed,
+            missile_active_before=state.missile_active, missile_target_before=state.missile_target,
+            flights=flights, n_launch=n_launch, launch_target=blue["target"],
+        )
     return new_state, outcome

@@ -8,7 +8,9 @@ are known from the start), and a missile of the right kind: an **ARM** only agai
 guidance radar, an **ATG** against any ground target (a located fire unit once the ARMs are
 spent, the command post, the airport). A shot destroys its target with probability
 ``hit_prob × kill_prob``: ``kill_prob_high`` when fired from within ``high_kill_range``
-(default 15 km, half the shooting range: the high-kill zone), else ``kill_prob_low``. Red
+(default 15 km, half the shooting range: the high-kill zone), else ``kill_prob_low``. One
+uniform ``u`` per shot decides both: it hits iff ``u < hit_prob`` and destroys iff
+``u < hit_prob × kill_prob`` (so every kill is a hit, and a hit kills with ``kill_prob``). Red
 missiles are resolved in the step they are fired (ground targets do not move, and at Mach 3 a
 30 km flight takes about one 10 s step). Destroying a fire unit destroys its radar.
 
@@ -25,7 +27,7 @@ import torch
 from uavswarm.scenario.ops import float_mask
 from uavswarm.scenario.sensing import vector_length
 
-__all__ = ["red_fire", "launch_sam_missiles", "advance_sam_missiles"]
+__all__ = ["red_fire", "shot_hits", "launch_sam_missiles", "advance_sam_missiles"]
 
 
 def red_fire(
@@ -71,7 +73,7 @@ def red_fire(
         dict with ``radar_destroyed (B, F)``, ``command_post_destroyed (B,)``,
         ``airport_destroyed (B,)``, ``arm_left``, ``atg_left``, ``reload`` ``(B, A)``, ``fired (B, A)`` bool,
         ``used_arm (B, A)`` bool, ``shot_target (B, A)`` (choice where fired, else 0),
-        ``shot_kill (B, A)`` bool.
+        ``shot_kill (B, A)`` bool, ``distance (B, A)`` km from each UAV to its chosen target.
 
     Examples:
         >>> B, A, F = 1, 1, 3
@@ -119,7 +121,25 @@ def red_fire(
         "used_arm": used_arm,
         "shot_target": torch.where(fired, choice, 0),
         "shot_kill": kill,
+        "distance": dist,
     }
+
+
+def shot_hits(fired: torch.Tensor, u: torch.Tensor, hit_prob: float) -> torch.Tensor:
+    """Which shots of :func:`red_fire` hit: ``fired & (u < hit_prob)``, with the same uniforms.
+
+    A shot kills iff ``u < hit_prob × kill_prob``, so every kill is a hit; only the event
+    record asks for the hits (the battle's outcome depends on the kills alone).
+
+    Args:
+        fired: ``(B, A)`` bool; u: the ``(B, A)`` uniforms given to :func:`red_fire`.
+        hit_prob: see :class:`~uavswarm.scenario.ScenarioConfig`.
+
+    Examples:
+        >>> shot_hits(torch.tensor([[True, True, False]]), torch.tensor([[0.5, 0.9, 0.1]]), 0.8).tolist()
+        [[True, False, False]]
+    """
+    return fired & (u < hit_prob)
 
 
 def launch_sam_missiles(
@@ -199,7 +219,8 @@ def advance_sam_missiles(
 
     Returns:
         dict with ``missile_pos``, ``missile_active``, ``missile_age``, ``uav_killed (B, U)``
-        bool, ``impact (B, F, S)`` bool.
+        bool, ``impact (B, F, S)`` bool, ``guided (B, F, S)`` bool (active with guidance this
+        step; the others self-destruct) and ``kill (B, F, S)`` bool (impacts that killed).
 
     Examples:
         >>> out = advance_sam_missiles(torch.zeros(1, 1, 1, 2), torch.zeros(1, 1, 1, dtype=torch.long),
@@ -223,7 +244,7 @@ def advance_sam_missiles(
     dist = vector_length(to_target)
     impact = guided & (dist <= step_length)
     # fraction of the way to the target flown this step: all of it on impact, none unguided
-    frac = torch.where(impact, 1.0, step_length / dist.clamp_min(1e-6)) * float_mask(guided)
+    frac = torch.where(guided, torch.where(impact, 1.0, step_length / dist.clamp_min(1e-6)), 0.0)
     new_pos = missile_pos + to_target * frac.unsqueeze(-1)
     kill = impact & (u < kill_prob)
     uav_killed = torch.zeros_like(uav_alive, dtype=torch.float32).scatter_add_(
@@ -232,4 +253,4 @@ def advance_sam_missiles(
     age = missile_age + missile_active.long()
     active = guided & ~impact & (age < max_age)
     return {"missile_pos": new_pos, "missile_active": active, "missile_age": age,
-            "uav_killed": uav_killed, "impact": impact}
+            "uav_killed": uav_killed, "impact": impact, "guided": guided, "kill": kill}
