@@ -46,6 +46,9 @@ def test_main_job_end_to_end_then_resume(example, tmp_path):
     units = json.loads((out / "results.json").read_text())["units"]
     frames = {u["method"]: u["pretrain_frames"] for u in units}
     assert frames["maddpg"] == frames["mw-maddpg"] == frames["maml-maddpg"]  # equal pre-training budgets
+    mw = next(u for u in units if u["method"] == "mw-maddpg")
+    assert mw["task_names"] == ["train-1", "train-2"]  # one weight per training scenario, the plot's legend
+    assert len(mw["weights_history"]) == 1 and len(mw["weights_history"][0]) == 2
     assert all(r["frames"] == 64 for u in units for r in u["test"].values())  # equal adaptation budgets
     assert (out / "mw-maddpg-seed0" / "xi.pt").is_file() and (out / "logs").is_dir()
 

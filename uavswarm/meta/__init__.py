@@ -6,8 +6,9 @@ adaptation (``TensorDict.from_module`` / ``to_module``) and the weighted meta-ob
 :class:`MetaTrainer` runs Algorithm 1 over any module(s), task sampler and per-task losses,
 so the MADDPG pieces (or any other TorchRL loss) plug in from a recipe.
 :class:`MetaMADDPGTrainer` (:mod:`uavswarm.meta.mw_maddpg`) is that recipe for the battle:
-MW-MADDPG, or MAML-MADDPG with uniform weights, over layouts of the task distribution
-(:mod:`uavswarm.meta.tasks`); :func:`meta_test` starts MADDPG from a learned ξ on a test
+MW-MADDPG, or MAML-MADDPG with uniform weights, over K tasks fixed for the run (the training
+scenarios, or layouts drawn once from the task distribution: :mod:`uavswarm.meta.tasks`), each
+with its own persistent weight; :func:`meta_test` starts MADDPG from a learned ξ on a test
 scenario and :func:`pretrain_maddpg` is the no-meta-learning baseline. See ``docs/meta.md``.
 """
 

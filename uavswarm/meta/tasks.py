@@ -1,4 +1,4 @@
-"""Meta-training tasks of MW-MADDPG: battle layouts drawn from the task distribution (§5.1).
+"""Meta-training tasks of MW-MADDPG: battle layouts, the named ones or draws of the task distribution (§5.1).
 
 In the paper a task differs from another by the positions of blue's command post and SAM
 fire units (red starts are fixed). A task here is therefore one pinned
@@ -7,8 +7,9 @@ is sampled once per task with :meth:`ScenarioConfig.sample_task`, which writes t
 command post, airport and fire units into a config with ``randomize_layout=False``, so every
 battle of that task's env is fought on the same layout. :class:`LayoutTaskSampler` is a
 callable ``sampler(K) -> [ScenarioConfig] * K`` with its own seeded generator and
-``state_dict`` (the :class:`~uavswarm.meta.MetaTrainer` checkpoints it);
-:class:`ScenarioTasks` is the fixed alternative (the named training scenarios).
+``state_dict``; :class:`ScenarioTasks` gives the named scenarios (the paper's two training
+scenarios). :class:`~uavswarm.meta.MetaMADDPGTrainer` calls either once, at the start of a run:
+its K tasks stay fixed so that each keeps its own meta-weight ``W_k``.
 """
 
 from __future__ import annotations
