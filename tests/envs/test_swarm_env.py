@@ -143,8 +143,8 @@ def test_auto_reset_merge_equals_torchrl_merge(tamper):
     checking identity) fails here."""
     from torchrl.envs import EnvBase
 
-    env = SwarmEnv("random", num_envs=64, seed=5)
-    ref = SwarmEnv("random", num_envs=64, seed=5)
+    env = SwarmEnv("random", num_envs=64, seed=7)  # a seed whose battles end at varied steps
+    ref = SwarmEnv("random", num_envs=64, seed=7)
     ref._reset_proc_data = lambda td, td_reset: EnvBase._reset_proc_data(ref, td, td_reset)
     skipped = []
     extra_keys = env._extra_keys

@@ -172,6 +172,10 @@ def test_reference_covers_every_scenario():
 def test_seeded_rollout_matches_reference(name, kind):
     """A seeded rollout (4 battles, 200 steps, auto-reset) reproduces the recorded numbers."""
     env = SwarmEnv(name, num_envs=4, seed=7, max_steps=50 if kind == "random" else 120)
+    # When the references were recorded, the constructor drew the battles before the first
+    # reset from the seeded generator (a random layout takes draws); it now puts the generator
+    # back, so that seed=7 is set_seed(7). One reset makes the same draw (none for fixed layouts).
+    env.reset()
     policy = random_policy(1) if kind == "random" else env.scripted_action
     td = env.rollout(200, policy=policy, break_when_any_done=False)
     got, want = fingerprint(td), REFERENCE[f"{name}/{kind}"]

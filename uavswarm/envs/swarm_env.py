@@ -7,12 +7,16 @@ under TorchRL's multi-agent keys (one key per agent group, as in TorchRL's VMAS 
 Collectors, MADDPG losses and the meta-trainer read it through the contract of
 ``docs/interfaces.md``; the renderer and the PettingZoo adapter read ``env.battle_state`` and
 ``env.const``. All randomness (blue's doctrine, weapon outcomes, random layouts) comes from one
-``torch.Generator`` on the env's device, so ``set_seed`` makes rollouts reproducible.
+``torch.Generator`` on the env's device, so ``set_seed`` makes rollouts reproducible (the same
+rollouts as an env built with that ``seed``). Every step checks its input first: a missing,
+misshapen or non-finite action is refused with a one-line error before the battle changes. With
+``record_events=True`` the output also carries the step's event record under ``"events"``.
 """
 
 from __future__ import annotations
 
 import functools
+import math
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -38,6 +42,7 @@ from uavswarm.scenario import (
     scenario_config,
     scripted_policy,
 )
+from uavswarm.scenario.events import EVENT_KEYS, event_shape, no_events
 from uavswarm.scenario.ops import float_mask, stack_last
 from uavswarm.scenario.state import state_from_fields
 
@@ -96,7 +101,8 @@ def fused_step(
     detect_action: torch.Tensor,
     attack_action: torch.Tensor,
     uniforms: torch.Tensor,
-) -> tuple[BattleState, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    record_events: bool = False,
+) -> tuple:
     """Everything of one env step that is pure tensor work: decode actions, step, observe.
 
     Args:
@@ -104,12 +110,14 @@ def fused_step(
         state: the current battle state.
         detect_action: ``(B, 4, 2)``; attack_action: ``(B, 3, 2 + N_TARGETS)`` (target logits, argmax).
         uniforms: ``(B, n_random(const))`` uniforms in ``[0, 1)``.
+        record_events: also return the step's event record (else ``None`` in its place).
 
     Returns:
         ``new_state``, observations ``(B, U, OBS_DIM)``, global state ``(B, STATE_DIM)``, rewards
         ``(B, U)``, ``terminated`` and ``truncated`` ``(B,)``, this step's team return
         ``(B,)`` (Table 2 team terms + mean shaping of the UAVs alive at its start) and the
-        episode statistics ``(B, 6)`` (``EPISODE_KEYS`` but ``return``).
+        episode statistics ``(B, 6)`` (``EPISODE_KEYS`` but ``return``), and the event record
+        (a dict of :data:`~uavswarm.scenario.EVENT_KEYS` tensors, or ``None``).
 
     Examples:
         >>> from uavswarm.scenario import ScenarioConfig
@@ -122,12 +130,12 @@ def fused_step(
     turn = torch.cat((detect_action[..., 0], attack_action[..., 0]), -1)  # (B, U)
     accel = torch.cat((detect_action[..., 1], attack_action[..., 1]), -1)  # (B, U)
     target_choice = attack_action[..., 2:].argmax(-1)  # (B, A)
-    state, outcome = battle_step(state, const, turn, accel, target_choice, uniforms)
+    state, outcome = battle_step(state, const, turn, accel, target_choice, uniforms, record_events=record_events)
     n_alive = outcome["alive_before"].sum(-1).clamp_min(1)
     return_step = outcome["team_reward"] + outcome["shaping"].sum(-1) / n_alive
     return (
         state, *observe_and_state(state, const), outcome["reward"],
-        outcome["terminated"], outcome["truncated"], return_step, _episode_stats(state),
+        outcome["terminated"], outcome["truncated"], return_step, _episode_stats(state), outcome.get("events"),
     )
 
 
@@ -140,8 +148,16 @@ class SwarmEnv(EnvBase):
     ``done`` / ``terminated`` bool ``(B, n, 1)`` (the battle's flags, repeated per UAV: a
     destroyed UAV is masked through ``alive``, not ``done``). At the root: ``done``,
     ``terminated``, ``truncated`` ``(B, 1)``, the global ``state`` float32 ``(B, STATE_DIM)``
-    and ``("episode", k)`` float32 ``(B, 1)`` for ``k`` in :data:`EPISODE_KEYS`.
+    and ``("episode", k)`` float32 ``(B, 1)`` for ``k`` in :data:`EPISODE_KEYS`; with
+    ``record_events``, ``("events", k)`` for ``k`` in :data:`~uavswarm.scenario.EVENT_KEYS`
+    (what happened in the step: shots, radars, SAMs, destructions and their causes).
     Layouts, numbers and rules: ``docs/environment.md``.
+
+    Each step first checks both groups' actions against the action spec: a missing key raises
+    ``KeyError``, another shape, dtype or device ``ValueError``, and so does a NaN or an
+    infinity anywhere in an action (finite values outside ``[-1, 1]`` are clipped) — each with
+    one line naming the group, and nothing of the battle changes. ``SwarmEnv(..., seed=s)``
+    and ``env.set_seed(s)`` give the same rollouts.
 
     Args:
         scenario: a name (``train-1``, ``train-2``, ``test-1``, ``test-2``, ``random``) or a
@@ -149,7 +165,10 @@ class SwarmEnv(EnvBase):
             :meth:`ScenarioConfig.sample_task`).
         num_envs: number of parallel battles (the batch size).
         device: where every tensor lives.
-        seed: seed of the env's own generator (``None``: a non-deterministic seed).
+        seed: seed of the env's own generator (``None``: a non-deterministic seed); the same
+            as calling ``set_seed(seed)`` afterwards.
+        record_events: add the per-step event record under ``"events"`` to every output (off
+            by default; off, the step computes nothing for it).
         **overrides: :class:`~uavswarm.scenario.ScenarioConfig` fields to change; unknown
             keys, wrong types and out-of-range values raise
             :class:`~uavswarm.config.ConfigError`.
@@ -165,6 +184,14 @@ class SwarmEnv(EnvBase):
         Traceback (most recent call last):
         ...
         uavswarm.config.ConfigError: unknown key 'hit_rate' in ScenarioConfig (known: ...)
+        >>> bad = env.rand_action(env.reset()); bad["attack", "action"] = torch.zeros(8, 3, 7)
+        >>> env.step(bad)
+        Traceback (most recent call last):
+        ...
+        ValueError: SwarmEnv.step: ('attack', 'action') has shape (8, 3, 7), expected (8, 3, 8) (float32 on cpu)
+        >>> env = SwarmEnv("train-1", num_envs=2, seed=0, record_events=True)
+        >>> env.rollout(3)["next", "events", "shot_target"].shape
+        torch.Size([2, 3, 3])
     """
 
     batch_locked = True
@@ -175,6 +202,7 @@ class SwarmEnv(EnvBase):
         num_envs: int = 1,
         device: torch.device | str = "cpu",
         seed: int | None = None,
+        record_events: bool = False,
         **overrides,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -183,10 +211,14 @@ class SwarmEnv(EnvBase):
             raise ConfigError(f"scenario={scenario!r} must be a scenario name or a ScenarioConfig")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
             raise ConfigError(f"seed={seed!r} must be an int or None")
+        if not isinstance(record_events, bool):
+            raise ConfigError(f"record_events={record_events!r} must be a bool")
         cfg = scenario_config(scenario, **overrides)
         super().__init__(batch_size=torch.Size([num_envs]), device=device)
         self.num_envs = num_envs
         self.group_map = {g: [f"{g}_{i}" for i in range(n)] for g, n in GROUPS.items()}
+        #: whether every output carries the step's event record under ``"events"``
+        self.record_events = record_events
         self._generator = torch.Generator(device=self.device)
         self._set_scenario(cfg)
         self._make_specs()
@@ -198,7 +230,14 @@ class SwarmEnv(EnvBase):
         # partial reset output kept the other battles' rows of it (see _reset_proc_data)
         self._last_leaves: dict = {}
         self._kept_leaves: dict | None = None
+        # the event record of the last output (partial resets keep the other battles' rows)
+        self._last_events: dict | None = None
+        # The battles before the first reset are drawn from the seeded generator, which is then
+        # put back: built with seed=s, the env's generator is where set_seed(s) puts it, so both
+        # reset to the same battles (a random layout would otherwise consume the first draws).
+        seeded = self._generator.get_state()
         self.battle_state = initial_state(self.const, num_envs, self._generator)
+        self._generator.set_state(seeded)
 
     # ------------------------------------------------------------------ scenario
     @property
@@ -223,7 +262,12 @@ class SwarmEnv(EnvBase):
             >>> bool((env.battle_state.command_post_pos == torch.tensor(task.command_post)).all())
             True
         """
-        self._set_scenario(scenario_config(scenario, **overrides))
+        cfg = scenario_config(scenario, **overrides)
+        if self.record_events and cfg.sam_max_in_flight != self._cfg.sam_max_in_flight:
+            raise ConfigError(
+                f"sam_max_in_flight={cfg.sam_max_in_flight} differs from this env's {self._cfg.sam_max_in_flight}, "
+                "which sizes its event record: build a new SwarmEnv for it")
+        self._set_scenario(cfg)
         self.battle_state = initial_state(self.const, self.num_envs, self._generator)
         self._episode_return = torch.zeros(self.num_envs, device=self.device)
 
@@ -270,7 +314,8 @@ class SwarmEnv(EnvBase):
             (pass it to ``rollout(..., auto_reset=False, tensordict=...)`` to go on).
 
         Raises:
-            ValueError: if the snapshot is malformed or holds another number of battles.
+            ValueError: if the snapshot is malformed, holds another number of battles or a NaN
+                or infinite value.
         """
         if not isinstance(state, dict) or set(state) != {"battle_state", "episode_return", "generator"}:
             raise ValueError("set_state needs the dict of SwarmEnv.get_state() "
@@ -283,6 +328,11 @@ class SwarmEnv(EnvBase):
         if episode_return.shape != (self.num_envs,):
             raise ValueError(f"set_state: episode_return has shape {tuple(episode_return.shape)}, "
                              f"expected ({self.num_envs},)")
+        for key, value in td.items(True, True):
+            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                raise ValueError(f"set_state: the snapshot's battle_state[{key!r}] holds NaN or infinite values")
+        if not bool(torch.isfinite(episode_return).all()):
+            raise ValueError("set_state: the snapshot's episode_return holds NaN or infinite values")
         self.battle_state = type(self.battle_state).from_tensordict(td)
         self._episode_return = episode_return.to(self.device).clone()
         self._generator.set_state(state["generator"])
@@ -324,7 +374,16 @@ class SwarmEnv(EnvBase):
             {k: Unbounded(shape=(*b, 1), dtype=torch.float32, device=dev) for k in EPISODE_KEYS},
             shape=b, device=dev,
         )
+        if self.record_events:
+            n_slots = self._cfg.sam_max_in_flight
+            events = {}
+            for key, (dtype, _, _) in EVENT_KEYS.items():
+                shape = event_shape(key, n_slots)
+                events[key] = (bool_spec(*shape) if dtype == torch.bool
+                               else Unbounded(shape=(*b, *shape), dtype=dtype, device=dev))
+            obs["events"] = Composite(events, shape=b, device=dev)
         done.update(done=bool_spec(1), terminated=bool_spec(1), truncated=bool_spec(1))
+        self._action_shapes = {group: act[group]["action"].shape for group in GROUPS}
         self.observation_spec = Composite(obs, shape=b, device=dev)
         self.action_spec = Composite(act, shape=b, device=dev)
         self.reward_spec = Composite(rew, shape=b, device=dev)
@@ -361,7 +420,11 @@ class SwarmEnv(EnvBase):
         # Only the reset battles changed: observe those alone and copy the others' rows from
         # the last step's observations (a copy: that step's output keeps its values).
         obs, gstate = (t.index_copy(0, rows, new) for t, new in zip(last, observe_and_state(fresh, self.const)))
-        out = self._output(state, false, false, obs, gstate)
+        events = None
+        if self.record_events and self._last_events is not None:  # the others' rows as last output
+            nothing = no_events(rows.numel(), self._cfg.sam_max_in_flight, self.device)
+            events = {key: value.index_copy(0, rows, nothing[key]) for key, value in self._last_events.items()}
+        out = self._output(state, false, false, obs, gstate, events)
         # every row of a battle not reset equals the last output's (episode statistics and
         # return of the unchanged state, observations copied), flags aside: false here, as in
         # the input unless a done battle was left out of the reset (_reset_proc_data checks)
@@ -443,18 +506,48 @@ class SwarmEnv(EnvBase):
         return None if bool(reset.all()) else reset
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        uniforms = torch.rand((self.num_envs, self._n_random), generator=self._generator, device=self.device)
         # The battle is not differentiable by contract: detached actions keep a policy's autograd
         # graph (e.g. ``env.rollout`` outside ``no_grad``) out of the battle state, where it would
         # otherwise grow with every step.
-        state, obs, gstate, reward, terminated, truncated, return_step, stats = self._step_fn(
-            self.battle_state, tensordict.get(("detect", "action")).detach(),
-            tensordict.get(("attack", "action")).detach(), uniforms
+        detect_action = self._action(tensordict, "detect").detach()
+        attack_action = self._action(tensordict, "attack").detach()
+        # One sum per group finds any NaN or inf (a NaN or inf makes the sum non-finite); only a
+        # non-finite sum, possibly of huge finite values, takes the exact elementwise check.
+        if not math.isfinite((detect_action.sum() + attack_action.sum()).item()):
+            self._check_finite(detect_action, attack_action)
+        uniforms = torch.rand((self.num_envs, self._n_random), generator=self._generator, device=self.device)
+        state, obs, gstate, reward, terminated, truncated, return_step, stats, events = self._step_fn(
+            self.battle_state, detect_action, attack_action, uniforms, self.record_events
         )
         self.battle_state = state
         self._remember_observed(state, obs, gstate)
         self._episode_return = self._episode_return + return_step
-        return self._output_td(obs, gstate, state.uav_alive, terminated, truncated, stats, reward)
+        return self._output_td(obs, gstate, state.uav_alive, terminated, truncated, stats, reward, events)
+
+    def _action(self, tensordict: TensorDictBase, group: str) -> torch.Tensor:
+        """The ``(group, "action")`` entry, if it has the action spec's shape, dtype and device."""
+        key = (group, "action")
+        expected = tuple(self._action_shapes[group])
+        action = tensordict.get(key, None)
+        if action is None:
+            raise KeyError(f"SwarmEnv.step: the input has no {key!r} for group {group!r} "
+                           f"(expected float32 {expected} on {self.device})")
+        if action.shape != expected or action.dtype != torch.float32 or action.device != self.device:
+            got = f"shape {tuple(action.shape)}" if action.shape != expected else f"{action.dtype} on {action.device}"
+            raise ValueError(f"SwarmEnv.step: {key!r} has {got}, expected {expected} (float32 on {self.device})")
+        return action
+
+    @staticmethod
+    def _check_finite(detect_action: torch.Tensor, attack_action: torch.Tensor) -> None:
+        """Raise ``ValueError`` naming the first NaN or infinite action value, if there is one."""
+        for group, action in (("detect", detect_action), ("attack", attack_action)):
+            bad = ~torch.isfinite(action)
+            if bool(bad.any()):
+                battle, uav, column = bad.nonzero()[0].tolist()
+                raise ValueError(
+                    f"SwarmEnv.step: {(group, 'action')!r} holds {int(bad.sum())} NaN or infinite value(s), "
+                    f"the first {action[battle, uav, column].item()} at battle {battle}, {group}_{uav}, column {column}; "
+                    "actions must be finite (values outside [-1, 1] are clipped)")
 
     def _output(
         self,
@@ -463,13 +556,17 @@ class SwarmEnv(EnvBase):
         truncated: torch.Tensor,
         obs: torch.Tensor | None = None,
         gstate: torch.Tensor | None = None,
+        events: dict | None = None,
     ) -> TensorDictBase:
-        """The reset output: observations of ``state`` (unless given) with the given flags, no reward."""
+        """The reset output: observations of ``state`` (unless given) with the given flags, no
+        reward, and (when recorded) the given events, by default a record of nothing."""
         if obs is None:
             obs, gstate = observe_and_state(state, self.const)
+        if self.record_events and events is None:
+            events = no_events(self.num_envs, self._cfg.sam_max_in_flight, self.device)
         self._remember_observed(state, obs, gstate)
         return self._output_td(obs, gstate, state.uav_alive, terminated, truncated,
-                               _episode_stats(state), None)
+                               _episode_stats(state), None, events)
 
     def _remember_observed(self, state: BattleState, obs: torch.Tensor, gstate: torch.Tensor) -> None:
         self._observed_memo = (state, obs, gstate, _snapshot(state, obs, gstate))
@@ -483,6 +580,7 @@ class SwarmEnv(EnvBase):
         truncated: torch.Tensor,
         stats: torch.Tensor,
         reward: torch.Tensor | None,
+        events: dict | None = None,
     ) -> TensorDictBase:
         # The step's hot path: every entry already has its final shape, dtype and device, so the
         # tensordicts are assembled without per-entry validation (TensorDict._new_unsafe, the
@@ -514,6 +612,9 @@ class SwarmEnv(EnvBase):
         episode = {key: stats[:, i : i + 1] for i, key in enumerate(EPISODE_KEYS[:-1])}
         episode["return"] = self._episode_return.unsqueeze(-1)
         out["episode"] = new(episode, batch_size=self.batch_size, device=dev)
+        if events is not None:
+            out["events"] = new(dict(events), batch_size=self.batch_size, device=dev)
+            self._last_events = events
         out.update(state=gstate, done=done, terminated=terminated, truncated=truncated.unsqueeze(-1))
         td = new(out, batch_size=self.batch_size, device=dev)
         self._last_leaves = {key: (t, t._version) for key, t in td.items(True, True)}
