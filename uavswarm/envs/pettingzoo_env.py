@@ -9,6 +9,8 @@ per-agent dicts of numpy arrays. Agents are ``detect_0..detect_3`` and ``attack_
 spaces built from the env's specs. A UAV destroyed in a step is reported once with
 ``terminated=True`` and then leaves :attr:`~SwarmParallelEnv.agents`; when the battle ends,
 every remaining UAV is terminated (battle won or lost) or truncated (episode length reached).
+With ``record_events=True`` every agent's ``infos`` also holds the step's event record of the
+battle as a list of readable dicts (:func:`uavswarm.scenario.describe_events`).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from torchrl.data import Bounded
 from uavswarm.config import ConfigError
 from uavswarm.envs.render import BattleRenderer
 from uavswarm.envs.swarm_env import EPISODE_KEYS, GROUPS, SwarmEnv
-from uavswarm.scenario import BattleState, ScenarioConfig
+from uavswarm.scenario import BattleState, ScenarioConfig, describe_events
 
 __all__ = ["SwarmParallelEnv"]
 
@@ -48,7 +50,10 @@ class SwarmParallelEnv(ParallelEnv):
     for attack UAVs (plus the six target logits, argmax, "hold fire" first) — and the UAV's own
     reward. ``infos[agent]`` holds ``{"alive": bool}`` and, flat beside it, the running battle
     outcome under the names of :data:`~uavswarm.envs.swarm_env.EPISODE_KEYS` (``win``,
-    ``return``, ...). :meth:`state` is the
+    ``return``, ...); with ``record_events``, also ``"events"``: the list of what happened in
+    the battle this step, one dict per event (type, names, numbers and a readable ``text``; the
+    same list for every agent; not flat, so leave it off for TorchRL's ``PettingZooWrapper``).
+    :meth:`state` is the
     global state for centralized critics (``state_space``). Actions missing for a live agent
     are zeros (fly straight, hold fire); actions for agents that left are ignored.
 
@@ -60,6 +65,8 @@ class SwarmParallelEnv(ParallelEnv):
         env: an existing ``SwarmEnv(num_envs=1)`` to wrap instead of building one (then
             ``scenario``, ``device`` and overrides must be left at their defaults).
         render_size: frame ``(width, height)`` in pixels.
+        record_events: pass the battle's event record in ``infos`` (builds the env with
+            ``record_events=True``; with ``env=``, that env's setting is used).
         **overrides: :class:`~uavswarm.scenario.ScenarioConfig` fields to change.
 
     Examples:
@@ -84,17 +91,18 @@ class SwarmParallelEnv(ParallelEnv):
         device: torch.device | str = "cpu",
         env: SwarmEnv | None = None,
         render_size: tuple[int, int] = (640, 640),
+        record_events: bool = False,
         **overrides,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(f"render_mode={render_mode!r} is not one of None, 'rgb_array'")
         if env is None:
-            env = SwarmEnv(scenario, num_envs=1, device=device, seed=seed, **overrides)
+            env = SwarmEnv(scenario, num_envs=1, device=device, seed=seed, record_events=record_events, **overrides)
         else:
             if not isinstance(env, SwarmEnv) or env.num_envs != 1:
                 raise ConfigError(f"env must be a SwarmEnv with num_envs=1, got {env!r}")
-            if overrides or scenario != "train-1" or str(device) != "cpu":
-                raise ConfigError("give either env= or scenario/device/overrides, not both")
+            if overrides or scenario != "train-1" or str(device) != "cpu" or record_events:
+                raise ConfigError("give either env= or scenario/device/record_events/overrides, not both")
             if seed is not None:
                 env.set_seed(seed)
         self.env = env
@@ -187,6 +195,8 @@ class SwarmParallelEnv(ParallelEnv):
                 raise ValueError(
                     f"action of {agent} has shape {value.shape}, expected {self.action_spaces[agent].shape}"
                 )
+            if not np.isfinite(value).all():
+                raise ValueError(f"action of {agent} holds NaN or infinite values: {value.tolist()}")
             td[group, "action"][0, i] = torch.from_numpy(value).clamp(-1.0, 1.0)
         td = td.to(self.env.device)
         out = self.env.step(td)["next"]
@@ -247,7 +257,10 @@ class SwarmParallelEnv(ParallelEnv):
 
     def _infos(self, td: TensorDict, agents: list[str]) -> dict[str, dict[str, Any]]:
         episode = {k: float(td["episode", k].reshape(-1)[0]) for k in EPISODE_KEYS}
-        # Flat {name: number} dicts, so TorchRL's PettingZooWrapper can build specs from them.
+        if self.env.record_events:
+            episode["events"] = describe_events(td["events"], 0, step=int(self.env.battle_state.step[0]))
+        # Flat {name: number} dicts, so TorchRL's PettingZooWrapper can build specs from them
+        # (the event list, asked for, is the one entry that is not).
         return {
             agent: {"alive": bool(self._agent_array(td, agent, "alive").reshape(-1)[0]), **episode}
             for agent in agents

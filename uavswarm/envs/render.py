@@ -6,7 +6,9 @@ too) with matplotlib's Agg canvas, no screen needed. :class:`uavswarm.envs.Swarm
 and :class:`uavswarm.envs.SwarmParallelEnv.render` call it; :class:`EpisodeRecorder` keeps the
 states of one battle so frames show the UAV tracks and the shots of the last steps;
 :func:`record_episode` plays one episode of a :class:`~uavswarm.envs.SwarmEnv` under a policy
-and writes it as a GIF (:func:`save_gif`). What each mark means is in ``docs/rendering.md``.
+and writes it as a GIF (:func:`save_gif`) and, when the env records events, the battle's
+after-action log beside it (:func:`write_event_log`, JSON lines). What each mark means is in
+``docs/rendering.md``.
 
 A :class:`BattleRenderer` builds its figure and artists once and only moves them from frame to
 frame, so a frame costs a few tens of milliseconds. matplotlib is imported on first use, so
@@ -19,7 +21,7 @@ import functools
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 import torch
@@ -33,6 +35,8 @@ __all__ = [
     "EpisodeRecorder",
     "save_gif",
     "record_episode",
+    "write_event_log",
+    "event_log_path",
     "battle_outcome",
     "COLORS",
 ]
@@ -711,6 +715,49 @@ class EpisodeRecorder:
         return save_gif(self.frames + [self.frames[-1]] * hold_last, path, fps=fps)
 
 
+def event_log_path(gif_path: str | Path) -> Path:
+    """Where :func:`record_episode` writes the after-action log of ``gif_path``: beside it,
+    ``<stem>.events.jsonl``.
+
+    Examples:
+        >>> event_log_path("runs/battle.gif").name
+        'battle.events.jsonl'
+    """
+    gif_path = Path(gif_path)
+    return gif_path.with_name(f"{gif_path.stem}.events.jsonl")
+
+
+def write_event_log(events: Iterable[Mapping[str, Any]], path: str | Path) -> Path:
+    r"""Write an after-action log: one JSON object per line, in battle order.
+
+    Each line is one dict of :func:`uavswarm.scenario.describe_events` (``step``, ``type``, the
+    names involved, numbers, and a readable ``text``), so the log reads as text
+    (``jq -r .text``) and parses line by line.
+
+    Args:
+        events: the event dicts, oldest first.
+        path: the ``.jsonl`` file (parent folders are created).
+
+    Returns:
+        the path written.
+
+    Examples:
+        >>> import tempfile, os
+        >>> p = write_event_log([{"step": 3, "type": "radar_on", "text": "fire_unit_0 switches its radar on"}],
+        ...                     os.path.join(tempfile.mkdtemp(), "b.events.jsonl"))
+        >>> p.read_text()
+        '{"step": 3, "type": "radar_on", "text": "fire_unit_0 switches its radar on"}\n'
+    """
+    import json
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as f:
+        for event in events:
+            f.write(json.dumps(dict(event)) + "\n")
+    return path
+
+
 def record_episode(
     env: Any,
     policy: Callable[[Any], Any] | None,
@@ -723,13 +770,17 @@ def record_episode(
     hold_last: int = 6,
     progress: bool = False,
     return_tensordict: bool = False,
+    event_log: bool | None = None,
 ) -> Path | tuple[Path, Any]:
     """Play one episode of a :class:`~uavswarm.envs.SwarmEnv` and save battle ``index`` as a GIF.
 
     The episode runs from ``env.reset()`` until battle ``index`` is done (or ``max_steps``
     steps). ``policy`` is any callable mapping the tensordict to one with the actions written
     (a ``TensorDictModule``, e.g. the MADDPG actors); ``None`` takes uniform random actions
-    (``env.rand_action``).
+    (``env.rand_action``). When the env records events (``SwarmEnv(..., record_events=True)``),
+    the battle's after-action log is written beside the GIF (:func:`event_log_path`:
+    ``battle.gif`` → ``battle.events.jsonl``, see :func:`write_event_log`), and a closing line
+    of ``type`` ``"outcome"`` says how the battle ended.
 
     Args:
         env: a :class:`~uavswarm.envs.SwarmEnv` (exposing ``battle_state`` and ``const``).
@@ -743,6 +794,8 @@ def record_episode(
         progress: show a tqdm bar.
         return_tensordict: also return the last step's ``"next"`` tensordict (its
             ``("episode", k)`` entries hold the battle's outcome).
+        event_log: write the after-action log (``None``: when the env records events;
+            ``True`` needs an env built with ``record_events=True``).
 
     Returns:
         the path written (and the last ``"next"`` tensordict if ``return_tensordict``).
@@ -760,6 +813,10 @@ def record_episode(
     limit = max_steps if max_steps is not None else env.const.cfg.max_steps
     if limit < 1:
         raise ValueError(f"max_steps={max_steps!r} must be >= 1")
+    records = bool(getattr(env, "record_events", False))
+    if event_log and not records:
+        raise ValueError("event_log=True needs an env built with record_events=True")
+    log: list[dict] | None = [] if (records if event_log is None else event_log) else None
     recorder = EpisodeRecorder(env.const, index=index, size=size)
     td = env.reset()
     last = td
@@ -778,6 +835,10 @@ def record_episode(
                 info = {"return": float(td["next", "episode", "return"][index].reshape(-1)[0])}
             recorder.record(env.battle_state, info=info)
             last = td["next"]
+            if log is not None:
+                from uavswarm.scenario import describe_events
+
+                log += describe_events(last["events"], index, step=int(env.battle_state.step[index]))
             if bar is not None:
                 bar.update(1)
             if bool(last["done"][index].any()):
@@ -786,4 +847,12 @@ def record_episode(
     if bar is not None:
         bar.close()
     written = recorder.save(path, fps=fps, hold_last=hold_last)
+    if log is not None:
+        state = env.battle_state
+        outcome = battle_outcome(state, env.const, index)
+        episode = {key: float(last["episode", key][index].reshape(-1)[0]) for key in ("return", "radars_destroyed")}
+        log.append({"step": int(state.step[index]), "type": "outcome", "outcome": outcome, **episode,
+                    "text": f"{outcome} at step {int(state.step[index])} (return {episode['return']:.2f}, "
+                            f"radars destroyed {episode['radars_destroyed']:.0f})"})
+        write_event_log(log, event_log_path(written))
     return (written, last) if return_tensordict else written
