@@ -7,14 +7,24 @@ group's own observations and actions (``centralized=True``), one ``DDPGLoss`` + 
 + two Adam optimisers per group, one uniform ``ReplayBuffer`` per group, and a collector
 over the same env. Both loops use the same ``SwarmEnv`` (scenario, ``num_envs``), the same
 ``frames_per_batch``, minibatch size, gradient steps per batch, hidden widths, activation
-and parameter sharing (Table 3 / the default recipe). Ours additionally runs the
-centralized critics over the global state and both groups' actions, the all-group target
-actors, OU noise and (for the ``rtd`` rows) the Reward-TD sampler with priority updates.
+and parameter sharing. Ours additionally runs the centralized critics over the global state
+and both groups' actions, the all-group target actors, OU noise and the recipe's replay
+(the Reward-TD sampler with priority updates and forgetting in both recipes measured).
 
-One *update* is one gradient step of every group's actor and critic (+ target update).
-The loops are run interleaved, iteration by iteration, so that load from other processes
-on a shared machine hits both alike. Reported: env frames per second of collection, updates
-per second of training, and end-to-end frames per second of whole iterations.
+Rows of ours: the default recipe (``recipes/maddpg_rper_forget_ego_gated.toml``: twin
+critics, 16-step targets, egocentric inputs, ...; its policy gate's evaluations are left
+out, they are evaluation, not training) and the paper's recipe
+(``recipes/maddpg_rper_forget.toml``, Table 3 alone), each through the fused loss
+(:mod:`uavswarm.maddpg.fused`, the default) and through the reference path of the
+``DDPGLoss`` modules (``fused=False``).
+
+One *update* is one gradient step of every group's actor and critic (+ target update),
+including the minibatch draw and the priority update. The loops are run interleaved,
+iteration by iteration, so that load from other processes on a shared machine hits all
+alike. Reported: env frames per second of collection, updates per second of training,
+end-to-end frames per second of whole iterations, and both ratios against the tutorial
+loop. A second table gives updates/s and samples/s of the default recipe at larger
+minibatches (``--minibatches``), against the tutorial loop at the same minibatch.
 
 Run::
 
@@ -27,6 +37,7 @@ import argparse
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
@@ -37,8 +48,12 @@ from torchrl.modules import AdditiveGaussianModule, MultiAgentMLP, TanhModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from uavswarm.envs import SwarmEnv
-from uavswarm.maddpg.config import RecipeConfig, ReplayConfig
+from uavswarm.maddpg.config import DEFAULT_RECIPE, PAPER_RECIPE, RecipeConfig, load_recipe
 from uavswarm.maddpg.trainer import MADDPGTrainer
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_RECIPE_PATH = f"recipes/{DEFAULT_RECIPE}"
+PAPER_RECIPE_PATH = f"recipes/{PAPER_RECIPE}"
 
 
 class TutorialMADDPG:
@@ -114,8 +129,12 @@ class TutorialMADDPG:
 
 
 class OursLoop:
-    def __init__(self, recipe: RecipeConfig) -> None:
+    """Our trainer's collect + train_step, through the fused loss or the reference path."""
+
+    def __init__(self, recipe: RecipeConfig, fused: bool = True) -> None:
         self.trainer = MADDPGTrainer(recipe)
+        if not fused:
+            self.trainer.learner.loss_module.fused_loss = None
 
     def collect(self):
         return self.trainer.collect(self.trainer.recipe.train.frames_per_batch).numel()
@@ -125,6 +144,43 @@ class OursLoop:
             self.trainer.train_step()
 
 
+REFERENCE = "TorchRL tutorial MADDPG (uniform)"
+
+
+def bench_recipe(path: str, args) -> RecipeConfig:
+    """A recipe file with the benchmark's scenario, battles and seed, and no evaluations or files."""
+    recipe = load_recipe(ROOT / path)
+    train = recipe.train.replace(scenario=args.scenario, num_envs=args.num_envs, seed=args.seed, eval_every=0,
+                                 checkpoint_every=0, progress_bar=False, revert_margin=None, gate_actor_lr=None)
+    return recipe.replace(train=train)
+
+
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
+def run_interleaved(loops: dict, iterations: int, steps: int, label: str = "", clock: str = "wall") -> dict:
+    """Median collect and train seconds per loop over ``iterations`` rounds (after 2 warm-up ones).
+
+    ``clock="cpu"`` times the process's CPU seconds instead of wall seconds: on a machine
+    shared with other work it leaves out the time spent waiting for a core.
+    """
+    now = CLOCKS[clock]
+    stats = {k: {"collect": [], "train": [], "frames": 0} for k in loops}
+    for it in range(iterations + 2):
+        for name, loop in loops.items():
+            t0 = now()
+            frames = loop.collect()
+            t1 = now()
+            loop.train(steps)
+            t2 = now()
+            if it >= 2:
+                stats[name]["collect"].append(t1 - t0)
+                stats[name]["train"].append(t2 - t1)
+                stats[name]["frames"] = frames
+        print(f"{label}iteration {it + 1}/{iterations + 2}", file=sys.stderr, flush=True)
+    return {name: (s["frames"], statistics.median(s["collect"]), statistics.median(s["train"])) for name, s in stats.items()}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--iterations", type=int, default=8, help="timed iterations per loop (after 2 warm-up ones)")
@@ -132,43 +188,49 @@ def main(argv=None) -> int:
     p.add_argument("--num-envs", type=int, default=64, help="parallel battles (default 64, the recipe's)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                   help="wall seconds (default) or the process's CPU seconds (for a machine shared with other work)")
+    p.add_argument("--minibatches", type=int, nargs="*", default=[32, 256, 1024],
+                   help="minibatch sizes of the second table (default 32 256 1024; none: skip it)")
     args = p.parse_args(argv)
+    for name in ("iterations", "num_envs", "threads"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if any(m < 1 for m in args.minibatches):
+        p.error(f"--minibatches must be >= 1, got {args.minibatches}")
     torch.set_num_threads(args.threads)
 
-    base = RecipeConfig.from_dict({"train": {"scenario": args.scenario, "num_envs": args.num_envs, "eval_every": 0,
-                                             "checkpoint_every": 0, "progress_bar": False, "seed": args.seed}})
-    steps = base.maddpg.updates_per_batch
+    default, paper = bench_recipe(DEFAULT_RECIPE_PATH, args), bench_recipe(PAPER_RECIPE_PATH, args)
+    steps = default.maddpg.updates_per_batch
     loops = {
-        "TorchRL tutorial MADDPG (uniform)": TutorialMADDPG(base, args.scenario, args.seed),
-        "ours, uniform replay": OursLoop(base.replace(replay=ReplayConfig.arm("uniform"))),
-        "ours, Reward-TD + forgetting (default)": OursLoop(base),
+        REFERENCE: TutorialMADDPG(default, args.scenario, args.seed),
+        "ours, default recipe (fused)": OursLoop(default),
+        "ours, default recipe (reference path)": OursLoop(default, fused=False),
+        "ours, paper recipe (fused)": OursLoop(paper),
+        "ours, paper recipe (reference path)": OursLoop(paper, fused=False),
     }
-    stats = {k: {"collect": [], "train": [], "frames": 0} for k in loops}
-    for it in range(args.iterations + 2):
-        for name, loop in loops.items():
-            t0 = time.perf_counter()
-            frames = loop.collect()
-            t1 = time.perf_counter()
-            loop.train(steps)
-            t2 = time.perf_counter()
-            if it >= 2:
-                stats[name]["collect"].append(t1 - t0)
-                stats[name]["train"].append(t2 - t1)
-                stats[name]["frames"] = frames
-        print(f"iteration {it + 1}/{args.iterations + 2}", file=sys.stderr, flush=True)
+    rows = run_interleaved(loops, args.iterations, steps, clock=args.clock)
+    ref_frames, ref_c, ref_t = rows[REFERENCE]
+    print(f"\nSwarmEnv {args.scenario}, {args.num_envs} battles, {default.train.frames_per_batch} frames/batch, "
+          f"minibatch {default.maddpg.minibatch_size}, {steps} updates/batch, hidden {list(default.network.hidden)}, "
+          f"torch threads {args.threads}; medians of {args.iterations} interleaved iterations, {args.clock} clock\n")
+    print("| loop | env frames/s (collect) | updates/s (train) | frames/s (whole iteration) | ratio vs TorchRL (update) | ratio vs TorchRL (iteration) |")
+    print("|---|---|---|---|---|---|")
+    for name, (frames, c, t) in rows.items():
+        print(f"| {name} | {frames / c:,.0f} | {steps / t:,.1f} | {frames / (c + t):,.0f} | {ref_t / t:.2f} | "
+              f"{(frames / (c + t)) / (ref_frames / (ref_c + ref_t)):.2f} |")
 
-    ref = "TorchRL tutorial MADDPG (uniform)"
-    rows = {}
-    for name, s in stats.items():
-        c, t = statistics.median(s["collect"]), statistics.median(s["train"])
-        rows[name] = (s["frames"] / c, steps / t, s["frames"] / (c + t))
-    print(f"\nSwarmEnv {args.scenario}, {args.num_envs} battles, {base.train.frames_per_batch} frames/batch, "
-          f"minibatch {base.maddpg.minibatch_size}, {steps} updates/batch, hidden {list(base.network.hidden)}, "
-          f"torch threads {args.threads}; medians of {args.iterations} interleaved iterations\n")
-    print("| loop | env frames/s (collect) | updates/s (train) | frames/s (whole iteration) | ratio vs TorchRL (iteration) |")
-    print("|---|---|---|---|---|")
-    for name, (fps, ups, it_fps) in rows.items():
-        print(f"| {name} | {fps:,.0f} | {ups:,.1f} | {it_fps:,.0f} | {it_fps / rows[ref][2]:.2f} |")
+    if args.minibatches:
+        print(f"\nMinibatch size (the default recipe, fused, against the tutorial loop at the same size; "
+              f"{steps} updates per {default.train.frames_per_batch} frames collected)\n")
+        print("| minibatch | ours updates/s | ours samples/s | TorchRL updates/s | TorchRL samples/s | ratio (update) |")
+        print("|---|---|---|---|---|---|")
+        for mb in args.minibatches:
+            recipe = default.replace(maddpg=default.maddpg.replace(minibatch_size=mb))
+            pair = {REFERENCE: TutorialMADDPG(recipe, args.scenario, args.seed), "ours": OursLoop(recipe)}
+            res = run_interleaved(pair, max(2, args.iterations // 2), steps, label=f"minibatch {mb}: ", clock=args.clock)
+            ours_ups, ref_ups = steps / res["ours"][2], steps / res[REFERENCE][2]
+            print(f"| {mb} | {ours_ups:,.1f} | {ours_ups * mb:,.0f} | {ref_ups:,.1f} | {ref_ups * mb:,.0f} | {ours_ups / ref_ups:.2f} |")
     return 0
 
 

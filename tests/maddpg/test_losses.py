@@ -105,7 +105,8 @@ def test_actor_loss_only_trains_own_actor():
     learner = make_learner()
     out = learner.loss(make_batch())
     attack_params = list(learner.actors["attack"].parameters()) + list(learner.critics["detect"].parameters())
-    grads = torch.autograd.grad(out["loss_actor_detect"], attack_params, allow_unused=True)
+    # the groups' critics may run as one batched call: keep the graph for the second gradient
+    grads = torch.autograd.grad(out["loss_actor_detect"], attack_params, allow_unused=True, retain_graph=True)
     assert all(g is None or g.abs().sum() == 0 for g in grads)
     detect_grads = torch.autograd.grad(out["loss_actor_detect"], list(learner.actors["detect"].parameters()))
     assert sum(g.abs().sum() for g in detect_grads) > 0

@@ -85,10 +85,10 @@ class MADDPGLearner(nn.Module):
         )
         self.noises = nn.ModuleDict(noises)
         self.actor_optimizer = torch.optim.Adam(
-            [p for a in self.actors.values() for p in a.parameters()], lr=self.cfg.actor_lr
+            [p for a in self.actors.values() for p in a.parameters()], lr=self.cfg.actor_lr, **_adam_kernel(self.device)
         )
         self.critic_optimizer = torch.optim.Adam(
-            [p for c in self.critics.values() for p in c.parameters()], lr=self.cfg.critic_lr
+            [p for c in self.critics.values() for p in c.parameters()], lr=self.cfg.critic_lr, **_adam_kernel(self.device)
         )
         self.num_updates = 0
 
@@ -157,7 +157,7 @@ class MADDPGLearner(nn.Module):
         (out["loss"] if actor_step else out["loss_value"]).backward()
         if self.cfg.max_grad_norm > 0:
             for opt in optimizers:
-                torch.nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], self.cfg.max_grad_norm)
+                torch.nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], self.cfg.max_grad_norm, foreach=True)
         self.critic_optimizer.step()
         self.num_updates += 1
         if actor_step:
@@ -185,6 +185,12 @@ class MADDPGLearner(nn.Module):
             "actor_optimizer": copy.deepcopy(self.actor_optimizer.state_dict()),
         }
 
+    def _restore_adam_kernel(self) -> None:
+        # A loaded optimizer state carries the kernel flags it was saved with: keep this device's.
+        for opt in (self.actor_optimizer, self.critic_optimizer):
+            for group in opt.param_groups:
+                group.update(_adam_kernel(self.device))
+
     @staticmethod
     def _is_actor_key(key: str) -> bool:
         return key.startswith("actors.") or ".target_actor_network_params." in key
@@ -200,6 +206,7 @@ class MADDPGLearner(nn.Module):
         if missing or result.unexpected_keys:
             raise KeyError(f"actor state does not fit these actors: missing {missing}, unexpected {result.unexpected_keys}")
         self.actor_optimizer.load_state_dict(copy.deepcopy(state["actor_optimizer"]))
+        self._restore_adam_kernel()
 
     def full_state_dict(self) -> dict:
         """Networks, target networks, optimisers, noise scales and counters (tensors only)."""
@@ -216,6 +223,18 @@ class MADDPGLearner(nn.Module):
         self.load_state_dict(state["modules"])
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self._restore_adam_kernel()
         for g, u in self.loss_module.target_updaters.items():
             u.load_state_dict(state["target_updaters"][g])
         self.num_updates = int(state["num_updates"])
+
+
+def _adam_kernel(device: torch.device) -> dict:
+    """Adam's fused kernel where PyTorch has one (CPU, CUDA), else its foreach one.
+
+    The fused step is the same update as the per-tensor loop to float rounding (≈1e-7 after
+    hundreds of steps) at a fraction of its cost for the ~50 small tensors of the networks.
+    """
+    if device.type in ("cpu", "cuda"):
+        return {"fused": True, "foreach": None}
+    return {"fused": None, "foreach": True}

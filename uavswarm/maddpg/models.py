@@ -10,6 +10,7 @@ the collector (through :mod:`uavswarm.maddpg.exploration`).
 
 from __future__ import annotations
 
+import math
 from typing import Mapping, Sequence
 
 import torch
@@ -30,6 +31,7 @@ from uavswarm.scenario.observe import (
 
 __all__ = [
     "MOTION_DIM",
+    "BatchedMultiAgentMLP",
     "GroupSpec",
     "JointStateAction",
     "EgocentricObservation",
@@ -105,6 +107,92 @@ class EgocentricObservation(nn.Module):
         alive = obs[..., OWN_DIM - 2 : OWN_DIM - 1]  # the own block's alive column
         mask = torch.cat((alive.expand(*alive.shape[:-1], 2), fu[..., 0]), -1)
         return torch.cat((obs, egocentric_features(obs[..., 0:2], obs[..., 2:4], targets, mask)), -1)
+
+
+class BatchedMultiAgentMLP(MultiAgentMLP):
+    """TorchRL's ``MultiAgentMLP``, evaluated with batched matrix products instead of ``vmap``.
+
+    Same parameters, same layout (``params.<layer>.weight`` is ``(n_agents, out, in)``, or
+    ``(out, in)`` with ``share_params``), same state-dict keys and the same outputs as the
+    parent — only the forward pass differs: one ``baddbmm`` per layer over all agents
+    (``F.linear`` when the parameters are shared) instead of ``torch.vmap`` over a functional
+    call, which costs far more than the arithmetic at the sizes of this package. Centralized
+    networks and layers other than ``Linear`` and parameter-free activations fall back to the
+    parent's forward. :meth:`forward_with` runs the same network on *given* layer parameters (target
+    copies, adapted ``ξ'``) without swapping them into the module.
+
+    Args:
+        *args, **kwargs: those of :class:`torchrl.modules.MultiAgentMLP`.
+
+    Examples:
+        >>> net = BatchedMultiAgentMLP(n_agent_inputs=5, n_agent_outputs=2, n_agents=3,
+        ...                            centralized=False, share_params=False, num_cells=[8])
+        >>> x = torch.randn(4, 3, 5)
+        >>> ref = MultiAgentMLP.forward(net, x)   # TorchRL's vmap path
+        >>> torch.allclose(net(x), ref, atol=1e-6)
+        True
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        steps: list = []
+        for index, layer in enumerate(self._empty_net):
+            if isinstance(layer, nn.Linear):
+                steps.append(str(index))
+            elif next(layer.parameters(), None) is None and next(layer.buffers(), None) is None:
+                steps.append(layer)
+            else:  # e.g. a norm layer: leave it to TorchRL's path
+                steps = []
+                break
+        #: per layer of the MLP, the key of a Linear's parameters or a parameter-free module
+        self._steps = steps
+        self.batched = bool(steps) and not self.centralized
+        self.linear_keys = [s for s in steps if isinstance(s, str)]
+
+    def layer_params(self, params=None) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """``[(weight, bias), ...]`` of the Linear layers, from ``params`` (default: the module's own).
+
+        Args:
+            params: a TensorDict with the layout of ``self.params``.
+        """
+        params = self.params if params is None else params
+        return [(params.get((k, "weight")), params.get((k, "bias"))) for k in self.linear_keys]
+
+    def forward_with(self, x: torch.Tensor, layers: Sequence[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
+        """The network on ``x`` ``(*B, n, in)`` with the given :meth:`layer_params`; ``(*B, n, out)``.
+
+        Args:
+            x: the input.
+            layers: ``[(weight, bias), ...]`` per Linear layer, with ``n`` agents in their
+                leading dimension (none with ``share_params``); ``n`` may differ from
+                ``self.n_agents``, e.g. for the stacked layers of several critics of one shape.
+        """
+        lead = x.shape[:-2]
+        if self.share_params:
+            h, it = x, iter(layers)
+            for step in self._steps:
+                if isinstance(step, str):
+                    w, b = next(it)
+                    h = nn.functional.linear(h, w, b)
+                else:
+                    h = step(h)
+            return h
+        h = x.reshape(math.prod(lead), *x.shape[-2:]).transpose(0, 1)  # (n, B, in): the agents as the bmm batch
+        it = iter(layers)
+        for step in self._steps:
+            if isinstance(step, str):
+                w, b = next(it)
+                h = torch.baddbmm(b.unsqueeze(-2), h, w.transpose(-1, -2))
+            else:
+                h = step(h)
+        return h.transpose(0, 1).reshape(*lead, x.shape[-2], h.shape[-1])
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        if not self.batched:
+            return super().forward(*inputs)
+        x = torch.cat(inputs, -1) if len(inputs) > 1 else inputs[0]
+        self._pre_forward_check(x)
+        return self.forward_with(x, self.layer_params())
 
 
 class GroupSpec:
@@ -205,7 +293,7 @@ def build_actor(
     layers = [EgocentricObservation()] if cfg.egocentric else []
     net = nn.Sequential(
         *layers,
-        MultiAgentMLP(
+        BatchedMultiAgentMLP(
             n_agent_inputs=spec.obs_dim + (EGO_DIM if cfg.egocentric else 0),
             n_agent_outputs=spec.action_dim,
             n_agents=spec.n_agents,
@@ -246,18 +334,28 @@ class JointStateAction(nn.Module):
         self.egocentric_uavs = None if egocentric_uavs is None else [int(i) for i in egocentric_uavs]
 
     def forward(self, state: torch.Tensor, *actions: torch.Tensor) -> torch.Tensor:
+        return self.join(state, actions, self.state_features(state))
+
+    def join(self, state: torch.Tensor, actions, features: torch.Tensor | None) -> torch.Tensor:
+        """The critic input from the state, the actions and :meth:`state_features` of that state."""
         joint = torch.cat([state, *[a.flatten(-2) for a in actions]], dim=-1)  # (*B, S + Σ n_k A_k)
         joint = joint.unsqueeze(-2).expand(*joint.shape[:-1], self.n_agents, joint.shape[-1])
+        return joint if features is None else torch.cat((joint, features), -1)
+
+    def state_features(self, state: torch.Tensor) -> torch.Tensor | None:
+        """The per-head columns that depend on the state alone (``None`` without ``egocentric_uavs``).
+
+        A caller that scores several joint actions in one state computes them once.
+        """
         if self.egocentric_uavs is None:
-            return joint
+            return None
         # head i also gets the body-frame geometry of its own UAV (global state layout)
         uav = state[..., :_STATE_FU].unflatten(-1, (N_UAV, UAV_STATE_DIM))[..., self.egocentric_uavs, :]
         fu = state[..., _STATE_FU:_STATE_CP].unflatten(-1, (N_FIRE_UNITS, FIRE_UNIT_STATE_DIM))
         targets = torch.cat((state[..., _STATE_CP : _STATE_CP + 2].unsqueeze(-2), state[..., _STATE_CP + 3 : _STATE_CP + 5].unsqueeze(-2), fu[..., 0:2]), -2)
         targets = targets.unsqueeze(-3).expand(*uav.shape[:-1], _N_EGO_TARGETS, 2)
         mask = uav[..., UAV_STATE_DIM - 1 :].expand(*uav.shape[:-1], _N_EGO_TARGETS)  # alive column
-        ego = egocentric_features(uav[..., 0:2], uav[..., 2:4], targets, mask)
-        return torch.cat((joint, ego), -1)
+        return egocentric_features(uav[..., 0:2], uav[..., 2:4], targets, mask)
 
 
 class StackedCritics(nn.Module):
@@ -329,8 +427,8 @@ def build_critic(
     joint = TensorDictModule(
         JointStateAction(spec.n_agents, ego_uavs), in_keys=in_keys, out_keys=[(group, "critic_input")]
     )
-    def q_net() -> MultiAgentMLP:
-        return MultiAgentMLP(
+    def q_net() -> BatchedMultiAgentMLP:
+        return BatchedMultiAgentMLP(
             n_agent_inputs=joint_dim,
             n_agent_outputs=1,
             n_agents=spec.n_agents,
