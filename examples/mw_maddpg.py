@@ -50,7 +50,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(ROOT))
 
-from uavswarm.config import ConfigError  # noqa: E402
+from uavswarm.config import ConfigError, run_main  # noqa: E402
 from uavswarm.maddpg.config import RecipeConfig, load_recipe  # noqa: E402
 from uavswarm.maddpg.evaluation import METRICS, EvalResult  # noqa: E402
 from uavswarm.meta.config import MetaRecipeConfig, MetaTestConfig, load_meta_recipe  # noqa: E402
@@ -282,8 +282,9 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
     else:
         recipe = recipes[method](seed)
         trainer = MetaMADDPGTrainer(recipe, device=args.device, logger=logger, output_dir=unit_dir)
-        if args.resume and trainer.checkpoints.latest() is not None:
-            trainer.resume()
+        checkpoint = trainer.checkpoints.latest_readable() if args.resume else None  # skips unreadable ones
+        if checkpoint is not None:
+            trainer.resume(checkpoint)
         trainer.train(progress=progress)
         trainer.save_initialization()
         xi = trainer.initialization()
@@ -539,4 +540,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main(main))

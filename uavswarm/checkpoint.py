@@ -12,11 +12,19 @@ Loading never executes code from disk: ``state.pt`` goes through ``weights_only=
 pickle that would build arbitrary objects is refused with :class:`CheckpointError`), and the
 buffer folder may only contain ``.json`` and ``.memmap`` files and ``.pt`` files that
 themselves pass ``weights_only=True`` (the Reward-TD sampler's state) — TorchRL's loaders would
-unpickle a ``prefetch.pkl``/``pickle.pkl``, so any other file makes the checkpoint refused. Used by :mod:`uavswarm.maddpg.trainer` and the meta-trainer.
+unpickle a ``prefetch.pkl``/``pickle.pkl``, so any other file makes the checkpoint refused
+(:class:`UnsafeCheckpointError`). Used by :mod:`uavswarm.maddpg.trainer` and the meta-trainer.
+
+Resuming takes :meth:`CheckpointManager.latest_readable`: the newest checkpoint that can be
+read, skipping newer unreadable ones (truncated, half-deleted) with a one-line warning each. An
+unsafe checkpoint is not skipped: it stops the resume, since someone has written code into the
+run's folder.
 """
 
 from __future__ import annotations
 
+import json
+import logging
 import os
 import pickle
 import random
@@ -29,12 +37,14 @@ import torch
 
 __all__ = [
     "CheckpointError",
+    "UnsafeCheckpointError",
     "CheckpointManager",
     "atomic_save",
     "safe_load",
     "get_rng_state",
     "set_rng_state",
     "dump_buffer",
+    "check_buffer",
     "load_buffer",
     "tensordict_to_plain",
     "tensordict_from_plain",
@@ -43,8 +53,21 @@ __all__ = [
 _ALLOWED_BUFFER_SUFFIXES = {".json", ".memmap"}
 
 
+_log = logging.getLogger(__name__)
+
+
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, incomplete or contains something other than plain data."""
+
+
+class UnsafeCheckpointError(CheckpointError):
+    """A checkpoint holds something other than plain data, which could execute code: refused,
+    and never skipped over silently (see :meth:`CheckpointManager.latest_readable`)."""
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
 
 
 def _fsync_dir(path: Path) -> None:
@@ -86,8 +109,10 @@ def safe_load(path: str | Path, map_location: str | torch.device | None = None) 
     """Load a file written by :func:`atomic_save` without ever running code from it.
 
     Raises:
-        CheckpointError: the file is missing or its pickle references anything but tensors
-            and plain containers (e.g. a tampered file whose unpickling would call a function).
+        CheckpointError: the file is missing or cannot be read (e.g. truncated).
+        UnsafeCheckpointError: the plain-data unpickler refuses it: it references anything
+            but tensors and plain containers (e.g. a tampered file whose unpickling would call
+            a function), or is a pickle of a form ``torch.save`` does not write.
     """
     path = Path(path)
     if not path.is_file():
@@ -95,13 +120,12 @@ def safe_load(path: str | Path, map_location: str | torch.device | None = None) 
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(
+        raise UnsafeCheckpointError(
             f"refusing to load {str(path)!r}: it contains objects other than tensors and plain "
-            f"containers, which could execute code ({first})"
+            f"containers, which could execute code ({_first_line(err)})"
         ) from None
-    except (RuntimeError, EOFError, OSError) as err:
-        raise CheckpointError(f"cannot read checkpoint {str(path)!r}: {err}") from None
+    except Exception as err:  # noqa: BLE001 - a truncated or garbled file fails in many ways
+        raise CheckpointError(f"cannot read checkpoint {str(path)!r}: {_first_line(err)}") from None
 
 
 # ---------------------------------------------------------------------------- RNG states
@@ -197,12 +221,14 @@ def dump_buffer(buffer, path: str | Path) -> None:
         getattr(buffer, name).dumps(path / name)
 
 
-def load_buffer(buffer, path: str | Path) -> None:
-    """Restore what :func:`dump_buffer` wrote, refusing anything that could hold code.
+def check_buffer(path: str | Path) -> None:
+    """Check what :func:`dump_buffer` wrote without loading it into a buffer: only ``.json``
+    (which must parse), ``.memmap`` and plain-data ``.pt`` files, and the three folders.
 
     Raises:
-        CheckpointError: the folder holds a file that is not ``.json`` / ``.memmap`` or a
-            ``.pt`` that is not plain data.
+        UnsafeCheckpointError: a file that is not ``.json`` / ``.memmap`` or a ``.pt`` that is
+            not plain data.
+        CheckpointError: a missing folder, or a file that cannot be read.
     """
     path = Path(path)
     for file in path.rglob("*"):
@@ -212,14 +238,31 @@ def load_buffer(buffer, path: str | Path) -> None:
             # e.g. the Reward-TD sampler's state: accepted only if it is plain data, so that
             # whichever loader reads it afterwards cannot run code from it.
             safe_load(file)
+        elif file.suffix == ".json":
+            try:
+                json.loads(file.read_text())
+            except (ValueError, OSError) as err:
+                raise CheckpointError(f"cannot read replay buffer file {str(file)!r}: {_first_line(err)}") from None
         elif file.suffix not in _ALLOWED_BUFFER_SUFFIXES:
-            raise CheckpointError(
+            raise UnsafeCheckpointError(
                 f"refusing to load replay buffer {str(path)!r}: unexpected file {str(file.relative_to(path))!r} "
                 "(only .json, .memmap and plain-data .pt files are accepted; pickles could execute code)"
             )
     for name in ("storage", "sampler", "writer"):
         if not (path / name).is_dir():
             raise CheckpointError(f"replay buffer checkpoint {str(path)!r} lacks its {name!r} folder")
+
+
+def load_buffer(buffer, path: str | Path) -> None:
+    """Restore what :func:`dump_buffer` wrote, refusing anything that could hold code.
+
+    Raises:
+        UnsafeCheckpointError: the folder holds a file that is not ``.json`` / ``.memmap`` or a
+            ``.pt`` that is not plain data.
+        CheckpointError: a folder is missing or a file cannot be read.
+    """
+    path = Path(path)
+    check_buffer(path)
     buffer.storage.loads(path / "storage")
     buffer.sampler.loads(path / "sampler")
     buffer.writer.loads(path / "writer")
@@ -311,23 +354,86 @@ class CheckpointManager:
                 shutil.rmtree(stale, ignore_errors=True)
 
     def latest(self) -> Path | None:
-        """The newest published checkpoint folder, or ``None``."""
+        """The newest published checkpoint folder, or ``None`` (whether readable or not)."""
         pointer = self.root / self.POINTER
         if not pointer.is_file():
             return None
-        path = self.root / pointer.read_text().strip()
-        return path if path.is_dir() else None
+        try:
+            path = self.root / pointer.read_text().strip()
+        except (OSError, UnicodeDecodeError):
+            return None
+        return path if path.is_dir() and path != self.root else None
+
+    def checkpoints(self) -> list[Path]:
+        """Every published checkpoint folder, newest first: the one ``LATEST`` names, then the
+        other ``ckpt_<step>`` folders by step, highest first."""
+        found = sorted((p for p in self.root.glob("ckpt_*") if p.is_dir()), reverse=True)
+        latest = self.latest()
+        return ([latest] if latest is not None else []) + [p for p in found if p != latest]
+
+    @staticmethod
+    def check(path: str | Path) -> None:
+        """Read checkpoint ``path`` through without keeping it: its ``state.pt`` must load as
+        plain data and its ``buffer/`` (if any) pass :func:`check_buffer`.
+
+        Raises:
+            UnsafeCheckpointError: it holds something that could execute code.
+            CheckpointError: it cannot be read (missing or truncated file, missing folder).
+        """
+        path = Path(path)
+        safe_load(path / "state.pt")
+        if (path / "buffer").is_dir():
+            check_buffer(path / "buffer")
+
+    def latest_readable(self) -> Path | None:
+        """The newest checkpoint that can be read, or ``None`` if there is no checkpoint.
+
+        Newer checkpoints that cannot be read (a truncated ``state.pt``, a missing file) are
+        skipped, each with a one-line warning naming it and the reason (logger
+        ``uavswarm.checkpoint``). An unsafe one is not skipped: it raises, because a file that
+        would run code on loading means the run's folder was tampered with.
+
+        Raises:
+            UnsafeCheckpointError: a checkpoint newer than the first readable one holds more
+                than plain data.
+            CheckpointError: there are checkpoints, but none can be read.
+
+        Examples:
+            >>> import tempfile
+            >>> mgr = CheckpointManager(tempfile.mkdtemp())
+            >>> first = mgr.save({"step": 1}, step=1); second = mgr.save({"step": 2}, step=2)
+            >>> data = (second / "state.pt").read_bytes()
+            >>> _ = (second / "state.pt").write_bytes(data[: len(data) // 2])  # truncated
+            >>> mgr.latest_readable() == first
+            True
+        """
+        candidates = self.checkpoints()
+        for path in candidates:
+            try:
+                self.check(path)
+            except UnsafeCheckpointError:
+                raise
+            except CheckpointError as err:
+                _log.warning("skipping checkpoint %s, which cannot be read (%s); trying the one before",
+                             path, _first_line(err))
+                continue
+            return path
+        if candidates:  # resuming from scratch would silently throw the run away
+            raise CheckpointError(f"none of the {len(candidates)} checkpoints in {str(self.root)!r} can be read "
+                                  f"(newest: {candidates[0].name})")
+        return None
 
     def load(self, path: str | Path | None = None, *, buffer=None, map_location=None) -> dict:
-        """Load a checkpoint (default: :meth:`latest`), restoring ``buffer`` in place if given.
+        """Load a checkpoint (default: :meth:`latest_readable`), restoring ``buffer`` in place if given.
 
         Returns:
             ``{"state": <the saved mapping>, "path": <folder>}``.
 
         Raises:
-            CheckpointError: nothing to load, or the checkpoint is not plain data.
+            CheckpointError: nothing to load, or the checkpoint cannot be read.
+            UnsafeCheckpointError: the checkpoint is not plain data.
         """
-        path = Path(path) if path is not None else self.latest()
+        path = Path(path) if path is not None else self.latest_readable()
         if path is None:
             raise CheckpointError(f"no checkpoint in {str(self.root)!r}")
         state = safe_load(path / "state.pt", map_location=map_location)

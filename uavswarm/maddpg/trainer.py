@@ -208,8 +208,9 @@ class MADDPGTrainer:
         if resume:
             if self.checkpoints is None:
                 raise ValueError("resume=True needs an output_dir")
-            if self.checkpoints.latest() is not None:
-                self.load_checkpoint(self.checkpoints.latest())
+            checkpoint = self.checkpoints.latest_readable()  # skips unreadable ones, with a warning
+            if checkpoint is not None:
+                self.load_checkpoint(checkpoint)
 
     # ------------------------------------------------------------------ pieces
     def _swarm_env_fn(self, num_envs: int, seed: int) -> EnvBase:
