@@ -155,4 +155,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from uavswarm.config import run_main
+
+    sys.exit(run_main(main))  # a bad setting or checkpoint: one line on stderr, exit status 2

@@ -228,4 +228,8 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    from uavswarm.config import run_main
+
+    sys.exit(run_main(main))  # a bad setting: one line on stderr, exit status 2

@@ -8,19 +8,23 @@ onto nested configs through :meth:`Config.from_dict`, which rejects unknown keys
 must be a number (NaN never is: every comparison with it is false, so it would slip past any
 range check) and finite unless the config names the field in ``infinite_ok``. Every error is
 a :class:`ConfigError` with one line naming the offending key, raised before any work starts.
+:func:`run_main` runs a script's ``main`` so that such an error (or a
+:class:`~uavswarm.checkpoint.CheckpointError`) ends it with that one line on stderr, not a
+traceback.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import tomllib
 import types
 import typing
 from pathlib import Path
-from typing import Any, ClassVar, Literal, Mapping, TypeVar, Union, get_args, get_origin, get_type_hints
+from typing import Any, Callable, ClassVar, Literal, Mapping, TypeVar, Union, get_args, get_origin, get_type_hints
 
-__all__ = ["Config", "ConfigError", "check_range", "check_choice", "check_device", "load_toml"]
+__all__ = ["Config", "ConfigError", "check_range", "check_choice", "check_device", "load_toml", "run_main"]
 
 C = TypeVar("C", bound="Config")
 
@@ -275,3 +279,38 @@ def load_toml(path: str | Path, cls: type[C]) -> C:
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
     return cls.from_dict(data, where=path.stem)
+
+
+def run_main(main: Callable[[list[str] | None], Any], argv: list[str] | None = None, *, prog: str | None = None) -> int:
+    """Run an entry point's ``main(argv)``; a bad setting or checkpoint ends it in one line.
+
+    A :class:`ConfigError` or :class:`~uavswarm.checkpoint.CheckpointError` raised anywhere in
+    the run is printed as ``<prog>: error: <message>`` (its first line) on stderr, and the exit
+    status is 2 instead of a traceback; every other exception propagates. Scripts end with
+    ``sys.exit(run_main(main))``.
+
+    Args:
+        main: the script's ``main``, called with ``argv``.
+        argv: the arguments (``None``: ``sys.argv[1:]``, as argparse reads them).
+        prog: the name in the message (default: the script's file name).
+
+    Returns:
+        0 when ``main`` returns (whatever it returns), 2 after such an error.
+
+    Examples:
+        >>> def main(argv):
+        ...     raise ConfigError("gamma=nan is out of range: must be a number, not NaN")
+        >>> run_main(main, [], prog="train.py")  # prints the line on stderr
+        2
+    """
+    from uavswarm.checkpoint import CheckpointError  # torch-side; keeps this module light
+
+    try:
+        main(argv)
+    except (ConfigError, CheckpointError) as err:
+        text = str(err).strip()
+        line = text.splitlines()[0] if text else type(err).__name__
+        name = prog if prog is not None else (sys.argv[0].rsplit("/", 1)[-1] or "uavswarm")
+        print(f"{name}: error: {line}", file=sys.stderr)
+        return 2
+    return 0
