@@ -184,7 +184,7 @@ class _CriticBank:
                 for g, x in inputs.items()
             }
         ks = {g: len(c.slots) for g, c in self.critics.items()}
-        x = torch.cat([inputs[g].repeat(*([1] * (inputs[g].ndim - 2)), ks[g], 1) for g in self.critics], dim=-2)
+        x = torch.cat([inputs[g] for g in self.critics for _ in range(ks[g])], dim=-2)
         values = self.mlp.forward_with(x, prepared)  # (B, Σ K·n_g, 1)
         sizes = [inputs[g].shape[-2] for g in self.critics for _ in range(ks[g])]
         chunks = iter(values.split(sizes, dim=-2))

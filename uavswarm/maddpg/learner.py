@@ -25,7 +25,7 @@ from uavswarm.maddpg.exploration import build_exploration_policy
 from uavswarm.maddpg.losses import MADDPGLoss
 from uavswarm.maddpg.models import GroupSpec, build_actor, build_critic, group_specs_from_env
 
-__all__ = ["MADDPGLearner"]
+__all__ = ["MADDPGLearner", "clip_grad_norms"]
 
 
 class MADDPGLearner(nn.Module):
@@ -156,8 +156,7 @@ class MADDPGLearner(nn.Module):
         # critic-only steps (policy_delay > 1) back-propagate the critic losses alone
         (out["loss"] if actor_step else out["loss_value"]).backward()
         if self.cfg.max_grad_norm > 0:
-            for opt in optimizers:
-                torch.nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], self.cfg.max_grad_norm, foreach=True)
+            clip_grad_norms([opt.param_groups[0]["params"] for opt in optimizers], self.cfg.max_grad_norm)
         self.critic_optimizer.step()
         self.num_updates += 1
         if actor_step:
@@ -227,6 +226,39 @@ class MADDPGLearner(nn.Module):
         for g, u in self.loss_module.target_updaters.items():
             u.load_state_dict(state["target_updaters"][g])
         self.num_updates = int(state["num_updates"])
+
+
+@torch.no_grad()
+def clip_grad_norms(param_sets, max_norm: float) -> list[torch.Tensor]:
+    """``torch.nn.utils.clip_grad_norm_(params, max_norm)`` for each set of parameters, in one pass.
+
+    Each set is clipped by its own total 2-norm (``coef = min(1, max_norm / (norm + 1e-6))``,
+    as PyTorch does), but the per-tensor norms of all sets come from one foreach call.
+
+    Args:
+        param_sets: sequences of parameters (e.g. the actors' and the critics').
+        max_norm: the largest total gradient norm of a set.
+
+    Returns:
+        The total norm of each set before clipping.
+
+    Examples:
+        >>> p = torch.nn.Parameter(torch.zeros(2)); p.grad = torch.tensor([3.0, 4.0])
+        >>> [float(n) for n in clip_grad_norms([[p]], 1.0)], [round(g, 4) for g in p.grad.tolist()]
+        ([5.0], [0.6, 0.8])
+    """
+    sets = [[p.grad for p in params if p.grad is not None] for params in param_sets]
+    flat = [g for grads in sets for g in grads]
+    norms = iter(torch._foreach_norm(flat, 2.0)) if flat else iter(())
+    totals = []
+    for grads in sets:
+        if not grads:
+            totals.append(torch.tensor(0.0))
+            continue
+        total = torch.linalg.vector_norm(torch.stack([next(norms) for _ in grads]), 2.0)
+        torch._foreach_mul_(grads, torch.clamp(max_norm / (total + 1e-6), max=1.0))
+        totals.append(total)
+    return totals
 
 
 def _adam_kernel(device: torch.device) -> dict:
