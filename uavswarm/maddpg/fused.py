@@ -148,9 +148,11 @@ class _Critic:
 class _CriticBank:
     """Every group's critics, run as one batched MLP over all their heads where their shapes allow.
 
-    The heads of the K critics of every group (``Σ_g K·n_g`` of them, 14 for twin critics over
+    The heads of the K critics of every group (``K·Σ_g n_g`` of them, 14 for twin critics over
     7 UAVs) read inputs of one width and have layers of one shape, so each layer is a single
-    ``baddbmm`` over the heads' stacked weights; otherwise each critic runs on its own.
+    ``baddbmm`` over the heads' stacked weights, critic-major (first every group's critic 1,
+    then every group's critic 2): the first critics alone, which the actor losses read, are a
+    leading slice. Otherwise each critic runs on its own.
     """
 
     def __init__(self, critics: dict[str, _Critic]) -> None:
@@ -158,37 +160,39 @@ class _CriticBank:
         mlps = [slot[0] for c in critics.values() for slot in c.slots]
         first = mlps[0]
         shapes = {tuple(tuple(p.shape[1:]) for p in m.params.values(True, True)) for m in mlps}
-        self.banked = len(shapes) == 1 and all(
+        self.k = len(next(iter(critics.values())).slots)
+        self.banked = len(shapes) == 1 and all(len(c.slots) == self.k for c in critics.values()) and all(
             not m.share_params and _layout(m) == _layout(first) for m in mlps
         )
         self.mlp = first
+        self.heads = sum(slot[0].n_agents for c in critics.values() for slot in c.slots[:1])  # of one critic
 
     def prepare(self, per_group: dict[str, list[Layers]]) -> list:
         """``{group: [layers of critic k]}`` → what :meth:`__call__` takes (the stacked layers when banked)."""
         if not self.banked:
             return per_group
-        per_critic = [lay for g in self.critics for lay in per_group[g]]
+        per_critic = [per_group[g][k] for k in range(self.k) for g in self.critics]
         return [(torch.cat([w for w, _ in per_l]), torch.cat([b for _, b in per_l])) for per_l in zip(*per_critic)]
 
-    def detached(self, prepared):
-        """:meth:`prepare`'s output with every tensor detached (the critic as a fixed function)."""
+    def detached_first(self, prepared):
+        """:meth:`prepare`'s output for the first critic of each group, detached (a fixed function)."""
         if self.banked:
-            return [(w.detach(), b.detach()) for w, b in prepared]
-        return {g: [[(w.detach(), b.detach()) for w, b in lay] for lay in per_k] for g, per_k in prepared.items()}
+            return [(w[: self.heads].detach(), b[: self.heads].detach()) for w, b in prepared]
+        return {g: [[(w.detach(), b.detach()) for w, b in per_k[0]]] for g, per_k in prepared.items()}
 
-    def __call__(self, inputs: dict[str, torch.Tensor], prepared) -> dict[str, torch.Tensor]:
-        """``{group: (B, n_g, D) critic input}`` → ``{group: (B, n_g, K) values}``."""
+    def __call__(self, inputs: dict[str, torch.Tensor], prepared, k: int | None = None) -> dict[str, torch.Tensor]:
+        """``{group: (B, n_g, D) critic input}`` → ``{group: (B, n_g, K) values}`` (``K = k`` when given)."""
         if not self.banked:
             return {
                 g: torch.cat([slot[0].forward_with(x, lay) for slot, lay in zip(self.critics[g].slots, prepared[g])], dim=-1)
                 for g, x in inputs.items()
             }
-        ks = {g: len(c.slots) for g, c in self.critics.items()}
-        x = torch.cat([inputs[g] for g in self.critics for _ in range(ks[g])], dim=-2)
-        values = self.mlp.forward_with(x, prepared)  # (B, Σ K·n_g, 1)
-        sizes = [inputs[g].shape[-2] for g in self.critics for _ in range(ks[g])]
-        chunks = iter(values.split(sizes, dim=-2))
-        return {g: torch.cat([next(chunks) for _ in range(ks[g])], dim=-1) for g in self.critics}
+        k = self.k if k is None else k
+        x = torch.cat([inputs[g] for _ in range(k) for g in self.critics], dim=-2)
+        values = self.mlp.forward_with(x, prepared)  # (B, k·Σ n_g, 1), critic-major
+        per_critic = [dict(zip(self.critics, chunk.split([inputs[g].shape[-2] for g in self.critics], dim=-2)))
+                      for chunk in values.split(self.heads, dim=-2)]
+        return {g: torch.cat([c[g] for c in per_critic], dim=-1) for g in self.critics}
 
 
 def _layout(mlp: BatchedMultiAgentMLP) -> list:
@@ -337,7 +341,8 @@ class FusedMADDPGLoss:
                 g: self.critics[g].joint.join(state, [new_actions[g] if h == g else a for h, a in zip(groups, actions)], features[g])
                 for g in groups
             },
-            self.bank.detached(v_prepared),
+            self.bank.detached_first(v_prepared),
+            k=1,  # the actor losses read the first critic only
         )
 
         out: dict[str, torch.Tensor] = {}
