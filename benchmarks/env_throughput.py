@@ -6,6 +6,9 @@ sizes, in the same process, in interleaved rounds. An *agent-step* is one agent 
 SwarmEnv has 7 agents per battle, ``simple_spread`` 3 per world. The ``ratio`` column is
 ours / VMAS per agent-step. The ``battle_step`` column times the pure tensor step alone
 (:func:`uavswarm.scenario.battle_step` + observations + global state), i.e. without TorchRL.
+The ``checks`` column is what SwarmEnv's step spends checking its input first
+(:meth:`SwarmEnv.check_actions`: shapes, dtype, device, NaN/inf), in microseconds per step,
+the best of ``--repeats`` blocks of random actions; it is part of the SwarmEnv column.
 
 Run (VMAS comes with the ``bench`` extra)::
 
@@ -151,10 +154,25 @@ def _pure_loop(env: SwarmEnv):
     return step
 
 
+def check_cost_us(env: SwarmEnv, cfg: ThroughputConfig) -> float:
+    """Microseconds per call of ``env.check_actions`` on random actions: the best of
+    ``cfg.repeats`` timed blocks (each at least ``cfg.min_steps`` calls and ``cfg.seconds / 4``).
+
+    Examples:
+        >>> cfg = ThroughputConfig(seconds=0.001, min_steps=2, repeats=1)
+        >>> check_cost_us(SwarmEnv(num_envs=2, seed=0), cfg) > 0
+        True
+    """
+    td = env.rand_action(env.reset())
+    quick = dataclasses.replace(cfg, seconds=cfg.seconds / 4)
+    return 1e6 / max(_timed_block(lambda: env.check_actions(td), quick) for _ in range(cfg.repeats))
+
+
 def batch_row(batch: int, cfg: ThroughputConfig) -> dict:
     """One table row: agent-steps/s of SwarmEnv through TorchRL, of its pure tensor step, and of
-    VMAS ``simple_spread`` (``nan`` without ``cfg.vmas``), each the best of its rounds, and the
-    ratio ours / VMAS per agent-step: the median over rounds, with its least and largest value."""
+    VMAS ``simple_spread`` (``nan`` without ``cfg.vmas``), each the best of its rounds, the
+    ratio ours / VMAS per agent-step (the median over rounds, with its least and largest
+    value), and the microseconds per step of SwarmEnv's input checks (``checks_us``)."""
     env = SwarmEnv(cfg.scenario, num_envs=batch, device=cfg.device, seed=0)
     loops, agents = {"ours": _torchrl_loop(env), "pure": _pure_loop(env)}, {"ours": N_UAV, "pure": N_UAV}
     if cfg.vmas:
@@ -164,7 +182,8 @@ def batch_row(batch: int, cfg: ThroughputConfig) -> dict:
         loops["vmas"], agents["vmas"] = _torchrl_loop(ref), ref.n_agents
     rates = {k: [v * batch * agents[k] for v in vs] for k, vs in time_interleaved(loops, cfg).items()}
     row = {"batch": batch, "ours": max(rates["ours"]), "pure": max(rates["pure"]), "vmas": float("nan"),
-           "ratio": float("nan"), "ratio_min": float("nan"), "ratio_max": float("nan")}
+           "ratio": float("nan"), "ratio_min": float("nan"), "ratio_max": float("nan"),
+           "checks_us": check_cost_us(env, cfg)}
     if cfg.vmas:
         median, low, high = round_ratios(rates["ours"], rates["vmas"])
         row.update(vmas=max(rates["vmas"]), ratio=median, ratio_min=low, ratio_max=high)
@@ -235,11 +254,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
           f"retain_freed_memory: "
           f"{'not called' if retained is None else ('on' if retained else 'unavailable (not glibc)')}, "
           f"observations: {_observation_path(cfg.device)}\n")
-    print("| battles | SwarmEnv (TorchRL) | battle_step only | VMAS simple_spread (TorchRL) | ratio ours/VMAS |")
-    print("|---:|---:|---:|---:|---:|")
+    print("| battles | SwarmEnv (TorchRL) | battle_step only | VMAS simple_spread (TorchRL) | ratio ours/VMAS "
+          "| checks (µs/step) |")
+    print("|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['batch']} | {r['ours']:,.0f} | {r['pure']:,.0f} | {r['vmas']:,.0f} | "
-              f"{r['ratio']:.2f} [{r['ratio_min']:.2f}, {r['ratio_max']:.2f}] |")
+              f"{r['ratio']:.2f} [{r['ratio_min']:.2f}, {r['ratio_max']:.2f}] | {r['checks_us']:.1f} |")
     return rows
 
 

@@ -10,11 +10,11 @@ def test_tiny_run_prints_its_table(capsys):
     rows = bench.main(["--batches", "1", "3", "--seconds", "0.01", "--min-steps", "2", "--repeats", "1",
                        "--no-vmas", "--no-retain-memory"])
     assert [r["batch"] for r in rows] == [1, 3]
-    assert all(r["ours"] > 0 and r["pure"] > 0 for r in rows)
+    assert all(r["ours"] > 0 and r["pure"] > 0 and r["checks_us"] > 0 for r in rows)
     out = capsys.readouterr().out
     assert "retain_freed_memory: not called" in out
     assert "observations: C kernel" in out or "observations: PyTorch (C kernel not built" in out
-    assert out.count("\n| 3 |") == 1 and "| battles | SwarmEnv (TorchRL) |" in out
+    assert out.count("\n| 3 |") == 1 and "| battles | SwarmEnv (TorchRL) |" in out and "| checks (µs/step) |" in out
 
 
 def test_rounds_interleave_the_loops_in_alternating_order():

@@ -852,7 +852,7 @@ def record_episode(
         outcome = battle_outcome(state, env.const, index)
         episode = {key: float(last["episode", key][index].reshape(-1)[0]) for key in ("return", "radars_destroyed")}
         log.append({"step": int(state.step[index]), "type": "outcome", "outcome": outcome, **episode,
-                    "text": f"{outcome} at step {int(state.step[index])} (return {episode['return']:.2f}, "
+                    "text": f"{outcome} (return {episode['return']:.2f}, "
                             f"radars destroyed {episode['radars_destroyed']:.0f})"})
         write_event_log(log, event_log_path(written))
     return (written, last) if return_tensordict else written

@@ -383,7 +383,7 @@ class SwarmEnv(EnvBase):
                                else Unbounded(shape=(*b, *shape), dtype=dtype, device=dev))
             obs["events"] = Composite(events, shape=b, device=dev)
         done.update(done=bool_spec(1), terminated=bool_spec(1), truncated=bool_spec(1))
-        self._action_shapes = {group: act[group]["action"].shape for group in GROUPS}
+        self._action_shapes = {group: tuple(act[group]["action"].shape) for group in GROUPS}
         self.observation_spec = Composite(obs, shape=b, device=dev)
         self.action_spec = Composite(act, shape=b, device=dev)
         self.reward_spec = Composite(rew, shape=b, device=dev)
@@ -509,12 +509,7 @@ class SwarmEnv(EnvBase):
         # The battle is not differentiable by contract: detached actions keep a policy's autograd
         # graph (e.g. ``env.rollout`` outside ``no_grad``) out of the battle state, where it would
         # otherwise grow with every step.
-        detect_action = self._action(tensordict, "detect").detach()
-        attack_action = self._action(tensordict, "attack").detach()
-        # One sum per group finds any NaN or inf (a NaN or inf makes the sum non-finite); only a
-        # non-finite sum, possibly of huge finite values, takes the exact elementwise check.
-        if not math.isfinite((detect_action.sum() + attack_action.sum()).item()):
-            self._check_finite(detect_action, attack_action)
+        detect_action, attack_action = self.check_actions(tensordict)
         uniforms = torch.rand((self.num_envs, self._n_random), generator=self._generator, device=self.device)
         state, obs, gstate, reward, terminated, truncated, return_step, stats, events = self._step_fn(
             self.battle_state, detect_action, attack_action, uniforms, self.record_events
@@ -524,10 +519,45 @@ class SwarmEnv(EnvBase):
         self._episode_return = self._episode_return + return_step
         return self._output_td(obs, gstate, state.uav_alive, terminated, truncated, stats, reward, events)
 
+    def check_actions(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both groups' actions of ``tensordict``, checked as every step checks them first.
+
+        Each must be there, have its action spec's shape, be float32 on the env's device, and
+        hold no NaN or infinity (finite values outside ``[-1, 1]`` are fine: the battle clips
+        them). Found by one sum per group; only a non-finite sum (a NaN, an inf, or finite
+        values so large that their sum overflows) takes the exact elementwise look.
+
+        Args:
+            tensordict: holds ``("detect", "action")`` and ``("attack", "action")``.
+
+        Returns:
+            the detect and attack actions, detached (the battle is not differentiable).
+
+        Raises:
+            KeyError: an action is missing (one line naming the group and what was expected).
+            ValueError: another shape, dtype or device, or a NaN or infinite value (one line
+                naming the group, the expected and received shape or the battle, UAV and column).
+
+        Examples:
+            >>> env = SwarmEnv("train-1", num_envs=2, seed=0)
+            >>> td = env.rand_action(env.reset())
+            >>> td["detect", "action"][1, 3, 0] = float("nan")
+            >>> env.check_actions(td)
+            Traceback (most recent call last):
+            ...
+            ValueError: SwarmEnv.step: ('detect', 'action') holds 1 NaN or infinite value(s), the first nan at battle 1, detect_3, column 0; actions must be finite (values outside [-1, 1] are clipped)
+        """
+        detect_action = self._action(tensordict, "detect")
+        attack_action = self._action(tensordict, "attack")
+        # a NaN or an inf makes the sum non-finite (one sync on a GPU for both groups)
+        if not math.isfinite((detect_action.sum() + attack_action.sum()).item()):
+            self._check_finite(detect_action, attack_action)
+        return detect_action, attack_action
+
     def _action(self, tensordict: TensorDictBase, group: str) -> torch.Tensor:
         """The ``(group, "action")`` entry, if it has the action spec's shape, dtype and device."""
         key = (group, "action")
-        expected = tuple(self._action_shapes[group])
+        expected = self._action_shapes[group]
         action = tensordict.get(key, None)
         if action is None:
             raise KeyError(f"SwarmEnv.step: the input has no {key!r} for group {group!r} "
@@ -535,7 +565,7 @@ class SwarmEnv(EnvBase):
         if action.shape != expected or action.dtype != torch.float32 or action.device != self.device:
             got = f"shape {tuple(action.shape)}" if action.shape != expected else f"{action.dtype} on {action.device}"
             raise ValueError(f"SwarmEnv.step: {key!r} has {got}, expected {expected} (float32 on {self.device})")
-        return action
+        return action.detach() if action.requires_grad else action
 
     @staticmethod
     def _check_finite(detect_action: torch.Tensor, attack_action: torch.Tensor) -> None:

@@ -83,8 +83,10 @@ def battle_step(
     Args:
         state: the current state (not modified).
         const: the battle constants.
-        turn: ``(B, U)`` normalized angular velocity in ``[-1, 1]``.
-        accel: ``(B, U)`` normalized acceleration in ``[-1, 1]``.
+        turn: ``(B, U)`` normalized angular velocity, clipped to ``[-1, 1]``; must be finite
+            (a NaN would stay in the UAV's pose; :class:`~uavswarm.envs.SwarmEnv` refuses
+            non-finite actions before calling this).
+        accel: ``(B, U)`` normalized acceleration, clipped to ``[-1, 1]``; finite likewise.
         target_choice: ``(B, A)`` int64 target numbers of the attack UAVs (``TARGET_NAMES``).
         uniforms: ``(B, n_random(const))`` uniforms in ``[0, 1)``.
         record_events: also return the step's event record under ``"events"`` (a dict of
