@@ -5,7 +5,10 @@ with TorchRL's collector over batched ``SwarmEnv`` battles and the recipe's repl
 then evaluates the noise-free policy on the recipe's ``[eval]`` scenarios (Table 4 metrics,
 mean ± std over battles, next to the random, charge and scripted baselines) and saves a GIF of one
 battle of the trained policy. Everything lands in the run folder: ``scalars/`` (CSV logs),
-``checkpoints/``, ``eval.md`` and ``battle.gif``.
+``checkpoints/``, ``eval.md`` and ``battle.gif``. With ``--logger wandb`` the run's W&B files
+(offline: ``wandb/offline-run-*/``, for ``wandb sync``) hold the training scalars, the final
+evaluation (``final/<scenario>/<metric>``), the recipe as config and the GIF as media
+(``media/battle``).
 
 Examples::
 
@@ -77,7 +80,7 @@ def main(argv=None) -> int:
     from uavswarm.maddpg.config import load_recipe
     from uavswarm.maddpg.baselines import BASELINES
     from uavswarm.maddpg.evaluation import evaluate
-    from uavswarm.maddpg.trainer import MADDPGTrainer, default_exp_name
+    from uavswarm.maddpg.trainer import MADDPGTrainer, close_logger, default_exp_name, log_media
 
     try:
         recipe = load_recipe(args.recipe)
@@ -124,6 +127,9 @@ def main(argv=None) -> int:
         res = evaluate(policy, scenario, num_battles=recipe.eval.battles, seed=recipe.eval.seed,
                        device=trainer.device)
         rows.append(res.markdown_row(f"{scenario} MADDPG"))
+        if trainer.logger is not None:
+            for key, value in res.flat(f"final/{scenario}/").items():
+                trainer.logger.log_scalar(key, value, step=trainer.frames)
         if not args.no_baselines:
             for name, factory in BASELINES.items():
                 base = evaluate(factory, scenario, num_battles=recipe.eval.battles, seed=recipe.eval.seed,
@@ -151,6 +157,8 @@ def main(argv=None) -> int:
             else:
                 outcome = f"first {args.gif_steps} steps"
             print(f"battle GIF of the trained policy: {path} ({outcome})")
+            log_media(trainer.logger, "media/battle", path, step=trainer.frames)
+    close_logger(trainer.logger)
     return 0
 
 

@@ -22,7 +22,8 @@ beside it, and writes into ``--output-dir`` (default ``runs/mw_maddpg``): ``resu
 ``results.json``, ``reward_curves.png`` / ``success_curves.png`` (metrics against adaptation
 frames on the test scenarios, as the paper's Fig. 6–7), ``task_weights.png`` (MW-MADDPG's
 ``W_k`` over meta steps), ``battle_test-1.gif`` (one test battle of the adapted MW-MADDPG), the
-logs (CSV through ``torchrl.record.loggers``, or W&B offline) and checkpoints. ``--resume``
+logs (CSV through ``torchrl.record.loggers``, or W&B offline: one run per method, seed and
+test scenario, and a ``summary`` run with the plots and the GIF as media) and checkpoints. ``--resume``
 reuses finished (method, seed) runs and continues interrupted meta-training from its latest
 checkpoint.
 
@@ -244,25 +245,39 @@ def meta_training_frames(recipe: MetaRecipeConfig) -> int:
 
 
 def make_logger(args: argparse.Namespace, out: Path, name: str):
-    """A torchrl logger under ``<out>/logs`` (None for ``--logger none``)."""
+    """A torchrl logger under ``<out>/logs`` (None for ``--logger none``); W&B runs offline unless --wandb-online."""
     if args.logger == "none":
         return None
     if args.logger == "csv":
         from torchrl.record.loggers import CSVLogger
 
         return CSVLogger(exp_name=name, log_dir=str(out / "logs"))
-    try:
-        import wandb  # noqa: F401
-    except ImportError:
-        raise SystemExit("error: --logger wandb needs the wandb package (pip install wandb), or use --logger csv") from None
-    from torchrl.record.loggers import WandbLogger
+    from uavswarm.maddpg.trainer import make_wandb_logger
 
-    return WandbLogger(exp_name=name, save_dir=str(out / "logs"), project="uavswarm", offline=not args.wandb_online)
+    try:
+        return make_wandb_logger(name, out / "logs", project="uavswarm", online=args.wandb_online)
+    except ImportError:
+        raise SystemExit("error: --logger wandb needs the wandb package (pip install 'uavswarm[wandb]'), "
+                         "or use --logger csv") from None
+
+
+def log_summary_media(args: argparse.Namespace, out: Path, files: list[Path]) -> None:
+    """With ``--logger wandb``: the plots and the GIF as media of one more run, ``summary``."""
+    if args.logger != "wandb":
+        return  # the CSV logger keeps no media: the files are in --output-dir
+    from uavswarm.maddpg.trainer import close_logger, log_media
+
+    logger = make_logger(args, out, "summary")
+    for path in files:
+        if path.suffix in (".png", ".gif"):
+            log_media(logger, f"media/{path.stem}", path)
+    close_logger(logger)
 
 
 # ---------------------------------------------------------------------------- one run
 def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, out: Path, keep: dict) -> dict:
     """Pre-train (meta-train, or MADDPG on the training scenarios) one method, then meta-test it."""
+    from uavswarm.maddpg.trainer import close_logger
     from uavswarm.meta.meta_test import meta_test, pretrain_maddpg
     from uavswarm.meta.mw_maddpg import MetaMADDPGTrainer
 
@@ -293,6 +308,7 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
         info["task_names"] = trainer.task_names
         info["meta_history"] = trainer.history
     info["pretrain_seconds"] = time.perf_counter() - t0
+    close_logger(logger)
 
     t1 = time.perf_counter()
     info["train_eval"] = {}
@@ -301,9 +317,10 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
                                                     mw_recipe.max_steps).as_dict()
     info["test"] = {}
     for scenario in TEST_SCENARIOS:
+        test_logger = make_logger(args, out, f"{method}-seed{seed}-{scenario}")
         res = meta_test(xi, recipe, scenario, seed=seed, device=args.device, test=shared_test,
-                        max_steps=mw_recipe.max_steps, progress=progress,
-                        logger=make_logger(args, out, f"{method}-seed{seed}-{scenario}"))
+                        max_steps=mw_recipe.max_steps, progress=progress, logger=test_logger)
+        close_logger(test_logger)
         info["test"][scenario] = res.summary()
         if method == "mw-maddpg" and scenario == "test-1" and "gif_policy" not in keep:
             keep["gif_policy"] = res.trainer.policy
@@ -533,6 +550,7 @@ def main(argv: list[str] | None = None) -> dict:
     (out / "results.json").write_text(json.dumps({"aggregate": agg, "units": units, "references": references,
                                                   "seconds": seconds,
                                                   "cpu_seconds": cpu, "argv": sys.argv[1:] if argv is None else argv}))
+    log_summary_media(args, out, files)
     files += [out / "results.md", out / "results.json"]
     print(table)
     print("wrote: " + ", ".join(str(f) for f in files))

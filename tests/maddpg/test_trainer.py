@@ -4,6 +4,7 @@ TD errors reaching the sampler inside the loop, logging, and exact resume after 
 from __future__ import annotations
 
 import csv
+import importlib.abc
 import importlib.util
 import sys
 
@@ -156,59 +157,85 @@ def test_checkpoint_of_other_network_shape_is_refused(tmp_path):
     assert same.frames == 32 and len(same.replay_buffer) == 32
 
 
-_FAKE_WANDB = """
-import os
-open({marker!r}, "w").write("imported")
+class _BlockWandb(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """A ``sys.meta_path`` finder under which importing ``wandb`` fails, each attempt recorded.
 
-class _Config:
-    def update(self, *args, **kwargs):
-        pass
+    A probe (``importlib.util.find_spec``, as torchrl's logger module makes) is not an import
+    and is not recorded; loading the module is, and raises ``ModuleNotFoundError``.
+    """
 
-class _Run:
-    id = "fake-run"
-    config = _Config()
-    def log(self, *args, **kwargs):
-        pass
+    def __init__(self) -> None:
+        self.attempts: list[str] = []
 
-def init(**kwargs):
-    open({marker!r}, "w").write("init mode=" + os.environ.get("WANDB_MODE", "online"))
-    return _Run()
-"""
+    def find_spec(self, name, path=None, target=None):
+        if name == "wandb" or name.startswith("wandb."):
+            return importlib.util.spec_from_loader(name, self)
+        return None
+
+    def create_module(self, spec):
+        self.attempts.append(spec.name)
+        raise ModuleNotFoundError(f"No module named {spec.name!r} (blocked by the test)", name=spec.name)
+
+    def exec_module(self, module):  # never reached: create_module raises
+        raise AssertionError("unreachable")
 
 
-def test_wandb_is_imported_only_when_selected_and_runs_offline(tmp_path, monkeypatch):
-    """The CSV default trains and logs without importing wandb; selecting the wandb backend
-    imports it and starts the run offline. A stand-in ``wandb`` package records both."""
-    import torchrl.record.loggers.wandb as torchrl_wandb
+@pytest.fixture
+def block_wandb(monkeypatch):
+    """``import wandb`` fails for the test's duration (an imported wandb is taken out of
+    ``sys.modules`` and put back afterwards), as on a machine without the package."""
+    for name in [m for m in sys.modules if m == "wandb" or m.startswith("wandb.")]:
+        monkeypatch.delitem(sys.modules, name)
+    blocker = _BlockWandb()
+    monkeypatch.setattr(sys, "meta_path", [blocker, *sys.meta_path])
+    return blocker
 
-    fake = tmp_path / "site" / "wandb"
-    fake.mkdir(parents=True)
-    marker = tmp_path / "wandb_marker"
-    (fake / "__init__.py").write_text(_FAKE_WANDB.format(marker=str(marker)))
-    monkeypatch.syspath_prepend(str(tmp_path / "site"))
-    monkeypatch.delitem(sys.modules, "wandb", raising=False)
-    monkeypatch.delenv("WANDB_MODE", raising=False)
-    monkeypatch.setattr(torchrl_wandb, "_has_wandb", True)
+
+def test_csv_default_never_imports_wandb(tmp_path, block_wandb):
+    """The CSV default trains, logs and checkpoints without one attempt to import wandb (W&B is
+    imported only when selected), and the ``none`` backend builds no logger."""
     trainer = MADDPGTrainer(small_recipe(), output_dir=tmp_path / "csv", env_fn=env_fn)
     trainer.train(frames=32, progress=False)
     assert (tmp_path / "csv" / "scalars" / "replay" / "size.csv").is_file()
-    assert not marker.exists() and "wandb" not in sys.modules
-    wandb_recipe = small_recipe().replace(logger=small_recipe().logger.replace(backend="wandb"))
-    try:
-        logger = make_logger(wandb_recipe, tmp_path / "wb")
-    finally:
-        sys.modules.pop("wandb", None)
-    assert marker.read_text() == "init mode=dryrun"  # offline unless wandb_mode = "online"
-    assert type(logger).__name__ == "WandbLogger"
+    assert block_wandb.attempts == [] and "wandb" not in sys.modules
     assert make_logger(small_recipe().replace(logger=small_recipe().logger.replace(backend="none")), tmp_path) is None
 
 
-def test_missing_wandb_is_a_clear_error(tmp_path, monkeypatch):
-    if importlib.util.find_spec("wandb") is not None:
-        pytest.skip("wandb is installed")
+def test_missing_wandb_is_a_clear_error(tmp_path, block_wandb):
+    """Selecting W&B without the package is an ImportError naming the extra to install, raised
+    before any run folder is made."""
     wandb_recipe = small_recipe().replace(logger=small_recipe().logger.replace(backend="wandb"))
     with pytest.raises(ImportError, match=r"pip install 'uavswarm\[wandb\]'"):
         make_logger(wandb_recipe, tmp_path / "wb")
+    assert block_wandb.attempts == ["wandb"] and not (tmp_path / "wb").exists()
+
+
+def test_wandb_backend_runs_offline_by_default(tmp_path, monkeypatch):
+    """With the real package and no WANDB_MODE set, ``backend = "wandb"`` starts an offline run
+    (``wandb_mode`` defaults to ``"offline"``: no network) in the run folder, under the recipe's
+    run name, and writes its record file there."""
+    pytest.importorskip("wandb")
+    from uavswarm.maddpg.trainer import close_logger
+
+    for name, value in {"WANDB_SILENT": "true", "WANDB_DIR": str(tmp_path / "wandb_dir"),
+                        "WANDB_CACHE_DIR": str(tmp_path / "cache"), "WANDB_CONFIG_DIR": str(tmp_path / "config"),
+                        "WANDB_DATA_DIR": str(tmp_path / "data")}.items():
+        monkeypatch.setenv(name, value)
+    # Offline must come from the recipe, not from the environment. (setenv first, so that the
+    # WANDB_MODE torchrl's WandbLogger sets for the process is undone after the test.)
+    monkeypatch.setenv("WANDB_MODE", "unset-by-the-test")
+    monkeypatch.delenv("WANDB_MODE")
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    wandb_recipe = small_recipe().replace(logger=small_recipe().logger.replace(backend="wandb"))
+    logger = make_logger(wandb_recipe, tmp_path / "wb")
+    try:
+        assert type(logger).__name__ == "WandbLogger" and logger.offline
+        assert logger.experiment.offline and logger.experiment.name == "test-train-1-seed0"
+        logger.log_scalar("loss/loss_value", 0.25, step=32)
+    finally:
+        close_logger(logger)
+    (run_dir,) = (tmp_path / "wb" / "wandb").glob("offline-run-*")
+    assert len(list(run_dir.glob("run-*.wandb"))) == 1
 
 
 def test_best_policy_is_kept_from_the_best_evaluation_and_survives_a_checkpoint(tmp_path):

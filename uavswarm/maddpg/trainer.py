@@ -50,7 +50,7 @@ from uavswarm.maddpg.evaluation import EPISODE_KEYS, EvalResult, _base_env, epis
 from uavswarm.maddpg.learner import MADDPGLearner
 from uavswarm.maddpg.replay_factory import make_replay_buffer, stored_transitions
 
-__all__ = ["MADDPGTrainer", "make_logger", "arm_name"]
+__all__ = ["MADDPGTrainer", "make_logger", "make_wandb_logger", "log_media", "close_logger", "arm_name"]
 
 _CHECKPOINT_VERSION = 1
 
@@ -65,12 +65,18 @@ def make_logger(recipe: RecipeConfig, output_dir: str | Path):
     """The recipe's :mod:`torchrl.record.loggers` logger writing under ``output_dir``.
 
     ``csv`` → ``CSVLogger`` (``<output_dir>/scalars/*.csv``); ``wandb`` →
-    ``WandbLogger`` (offline unless ``wandb_mode="online"``; ``wandb`` is imported only here);
-    ``none`` → ``None``.
+    ``WandbLogger`` through :func:`make_wandb_logger` (offline unless ``wandb_mode="online"``,
+    the recipe as the run's config; ``wandb`` is imported only here); ``none`` → ``None``.
 
     Args:
         recipe: the recipe (its ``[logger]`` table).
         output_dir: the run folder.
+
+    Examples:
+        >>> from uavswarm.maddpg.config import RecipeConfig
+        >>> recipe = RecipeConfig.from_dict({"logger": {"backend": "none"}})
+        >>> make_logger(recipe, "runs/x") is None
+        True
     """
     cfg = recipe.logger
     output_dir = Path(output_dir)
@@ -82,6 +88,35 @@ def make_logger(recipe: RecipeConfig, output_dir: str | Path):
 
         # CSVLogger writes <log_dir>/<exp_name>/scalars: make that the run folder itself.
         return CSVLogger(exp_name=output_dir.name, log_dir=str(output_dir.parent))
+    return make_wandb_logger(exp_name, output_dir, project=cfg.wandb_project, online=cfg.wandb_mode == "online",
+                             config=recipe.to_dict())
+
+
+def make_wandb_logger(exp_name: str, save_dir: str | Path, *, project: str = "uavswarm", online: bool = False,
+                      config: dict | None = None):
+    """A torchrl ``WandbLogger`` for one run, offline unless ``online``.
+
+    Offline, W&B writes the run under ``<save_dir>/wandb/offline-run-*/`` (the ``.wandb`` record
+    file and ``files/media/``) and needs no network; ``wandb sync`` uploads it later. Each call
+    starts a run of its own (``reinit="create_new"``): by default W&B would hand a second
+    ``wandb.init`` of the same process the first, still active run, so that the runs of one
+    script (``examples/mw_maddpg.py`` starts one per method, seed and test scenario) would all
+    write into the first. End each with :func:`close_logger`.
+
+    Args:
+        exp_name: the run's name.
+        save_dir: folder of the run's files.
+        project: W&B project.
+        online: sync to the W&B server as the run goes.
+        config: the run's configuration (e.g. ``recipe.to_dict()``), shown by W&B beside it.
+
+    Raises:
+        ImportError: without the ``wandb`` package, naming the extra that brings it.
+
+    Examples:
+        >>> # logger = make_wandb_logger("maddpg-train-1-seed0", "runs/x")   # offline
+        >>> # logger.log_scalar("loss/loss_value", 0.5, step=128); close_logger(logger)
+    """
     try:
         import wandb  # noqa: F401  (only when asked for)
     except ImportError:
@@ -90,12 +125,63 @@ def make_logger(recipe: RecipeConfig, output_dir: str | Path):
         ) from None
     from torchrl.record.loggers import WandbLogger
 
-    return WandbLogger(
-        exp_name=exp_name,
-        save_dir=str(output_dir),
-        project=cfg.wandb_project,
-        offline=cfg.wandb_mode == "offline",
-    )
+    kwargs = {} if config is None else {"config": config}
+    return WandbLogger(exp_name=exp_name, save_dir=str(save_dir), project=project, offline=not online,
+                       reinit="create_new", **kwargs)
+
+
+def _is_wandb_logger(logger) -> bool:
+    from torchrl.record.loggers.wandb import WandbLogger  # imports no wandb
+
+    return isinstance(logger, WandbLogger)
+
+
+def log_media(logger, name: str, path: str | Path, *, step: int | None = None) -> bool:
+    """Log a written picture (PNG, JPEG) or animation (GIF) file as media, where the logger keeps media.
+
+    A ``WandbLogger`` gets a ``wandb.Image`` or, for a GIF, a ``wandb.Video`` of the file under
+    ``name`` (W&B copies it into the run's ``files/media/``); other loggers (CSV) and ``None``
+    keep no media, the file itself stays in the run folder.
+
+    Args:
+        logger: a :mod:`torchrl.record.loggers` logger or ``None``.
+        name: the media key, e.g. ``"media/battle"``.
+        path: the file.
+        step: the step to log it at (e.g. the frames trained).
+
+    Returns:
+        Whether the logger took the file.
+
+    Examples:
+        >>> log_media(None, "media/battle", "battle.gif")
+        False
+    """
+    if logger is None or not _is_wandb_logger(logger):
+        return False
+    import wandb
+
+    path = Path(path)
+    if path.suffix.lower() == ".gif":
+        media = wandb.Video(str(path), format="gif")
+    elif path.suffix.lower() in (".png", ".jpg", ".jpeg"):
+        media = wandb.Image(str(path))
+    else:
+        raise ValueError(f"log_media: {path} is not a PNG, JPEG or GIF file")
+    logger.log_metrics({name: media}, step=step)
+    return True
+
+
+def close_logger(logger) -> None:
+    """End a logger's run: a W&B run is finished (its files complete); other loggers need nothing.
+
+    Args:
+        logger: a :mod:`torchrl.record.loggers` logger or ``None``.
+
+    Examples:
+        >>> close_logger(None)
+    """
+    if logger is not None and _is_wandb_logger(logger):
+        logger.experiment.finish()
 
 
 def default_exp_name(recipe: RecipeConfig) -> str:
@@ -197,6 +283,13 @@ class MADDPGTrainer:
         self.best: dict | None = None
         #: how often the ``revert_margin`` gate restored the candidate to the incumbent (see :meth:`gate`)
         self.reverts = 0
+        #: gate evaluations with a population so far, and how many made a perturbed copy the
+        #: incumbent (see :meth:`population_gate`)
+        self.population_gates = 0
+        self.perturbed_accepted = 0
+        self._last_incumbent_score = float("nan")
+        self._population_env = None
+        self._population_actors: list = []
         if logger is None and self.output_dir is not None:
             logger = make_logger(recipe, self.output_dir)
         self.logger = logger
@@ -325,13 +418,18 @@ class MADDPGTrainer:
                 self.iterations += 1
                 last = self._iteration_metrics(losses, t1 - t0, t2 - t1)
                 if tcfg.eval_every and self.iterations % tcfg.eval_every == 0:
-                    # the candidate: the learner's own actors (the same as `policy` without a gate)
-                    result = self.evaluate(seed=tcfg.eval_seed, policy=self.learner.policy)
-                    reverted = self.gate(result)
+                    if tcfg.gate_population:
+                        result, reverted = self.population_gate()
+                    else:  # the candidate: the learner's own actors (the same as `policy` without a gate)
+                        result = self.evaluate(seed=tcfg.eval_seed, policy=self.learner.policy)
+                        reverted = self.gate(result)
                     last.update(result.flat("eval/"))
                     if tcfg.revert_margin is not None:
                         last["eval/reverted"] = float(reverted)
                         last["eval/reverts"] = float(self.reverts)
+                    if tcfg.gate_population:
+                        last["eval/perturbed_accepted"] = float(self.perturbed_accepted)
+                        last["eval/incumbent_success_rate"] = self._last_incumbent_score
                         last["eval/actor_lr"] = float(self.learner.actor_optimizer.param_groups[0]["lr"])
                 self._log(last)
                 if bar is not None:
@@ -456,6 +554,52 @@ class MADDPGTrainer:
         self._apply_gate_actor_lr()
         return True
 
+    def population_gate(self) -> tuple[EvalResult, bool]:
+        """One gate evaluation with ``train.gate_population`` perturbed candidates beside the trained one.
+
+        The incumbent, the trained candidate (the learner's actors) and ``P`` copies of the
+        incumbent with ``N(0, gate_sigma²)`` noise on their actor parameters play
+        ``eval_battles`` noise-free battles each, in one batched env on the seed
+        ``eval_seed + k`` of the ``k``-th such gate (:mod:`uavswarm.maddpg.population`).
+        The best perturbed copy becomes the incumbent — and the learner's actors, which
+        train on from it — when it scores above both the incumbent and the trained
+        candidate on those battles; otherwise :meth:`gate` decides on the trained candidate
+        as without a population. The noise is drawn from a generator seeded by the run's
+        seed and ``k``, so a resumed run draws the same candidates.
+
+        Returns:
+            ``(result, reverted)``: the trained candidate's evaluation and whether it was
+            restored to the incumbent.
+
+        Examples:
+            >>> # result, reverted = trainer.population_gate()   # what train() calls with a population
+        """
+        from uavswarm.maddpg.population import evaluate_population, perturb_actor_state
+
+        tcfg = self.recipe.train
+        n, battles = tcfg.gate_population + 2, tcfg.eval_battles
+        generator = torch.Generator().manual_seed(tcfg.seed * 1_000_003 + self.population_gates)
+        perturbed = [perturb_actor_state(self.incumbent, tcfg.gate_sigma, generator) for _ in range(tcfg.gate_population)]
+        states = [self.incumbent, self.learner.actor_state(), *perturbed]
+        seed = (tcfg.eval_seed if tcfg.eval_seed is not None else self.recipe.eval.seed) + self.population_gates
+        if self._population_env is None or self._population_env.batch_size[0] != n * battles:
+            self._population_env = self._env_fn(n * battles, seed)
+        results = evaluate_population(self.learner.actors, states, self._population_env, battles, seed,
+                                      scratch=self._population_actors)
+        self.population_gates += 1
+        scores = [float(r.success_rate.mean) for r in results]
+        self._last_incumbent_score = scores[0]
+        if perturbed:
+            best = max(range(len(perturbed)), key=lambda i: scores[2 + i])
+            if scores[2 + best] > max(scores[0], scores[1]):
+                self.learner.load_actor_state(perturbed[best])
+                self.track_best(results[2 + best])
+                self._set_incumbent(perturbed[best])
+                self._apply_gate_actor_lr()
+                self.perturbed_accepted += 1
+                return results[1], False
+        return results[1], self.gate(results[1])
+
     def _apply_gate_actor_lr(self) -> None:
         """From the gate's first rejection on, step the actors with ``train.gate_actor_lr``.
 
@@ -497,7 +641,8 @@ class MADDPGTrainer:
             "recipe": self.recipe.to_dict(),
             "learner": self.learner.full_state_dict(),
             "counters": {"frames": self.frames, "iterations": self.iterations, "episodes": self.episodes,
-                         "reverts": self.reverts},
+                         "reverts": self.reverts, "population_gates": self.population_gates,
+                         "perturbed_accepted": self.perturbed_accepted},
             "recent_episodes": [list(x) for x in self._recent],
             "rng": get_rng_state(),
             "buffer_rng": self._buffer_rng.get_state(),
@@ -555,6 +700,8 @@ class MADDPGTrainer:
         self.iterations = int(state["counters"]["iterations"])
         self.episodes = int(state["counters"]["episodes"])
         self.reverts = int(state["counters"].get("reverts", 0))
+        self.population_gates = int(state["counters"].get("population_gates", 0))
+        self.perturbed_accepted = int(state["counters"].get("perturbed_accepted", 0))
         self._recent.clear()
         self._recent.extend(tuple(x) for x in state["recent_episodes"])
         set_rng_state(state["rng"])
