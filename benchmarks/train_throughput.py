@@ -151,8 +151,10 @@ def bench_recipe(path: str, args) -> RecipeConfig:
     """A recipe file with the benchmark's scenario, battles and seed, and no evaluations or files."""
     recipe = load_recipe(ROOT / path)
     train = recipe.train.replace(scenario=args.scenario, num_envs=args.num_envs, seed=args.seed, eval_every=0,
-                                 checkpoint_every=0, progress_bar=False, revert_margin=None, gate_actor_lr=None)
-    return recipe.replace(train=train)
+                                 checkpoint_every=0, progress_bar=False, revert_margin=None, gate_actor_lr=None,
+                                 frames_per_batch=args.frames_per_batch or recipe.train.frames_per_batch)
+    maddpg = recipe.maddpg.replace(updates_per_batch=args.updates or recipe.maddpg.updates_per_batch)
+    return recipe.replace(train=train, maddpg=maddpg)
 
 
 CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
@@ -188,13 +190,15 @@ def main(argv=None) -> int:
     p.add_argument("--num-envs", type=int, default=64, help="parallel battles (default 64, the recipe's)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames-per-batch", type=int, default=None, help="frames per collection (default: the recipes')")
+    p.add_argument("--updates", type=int, default=None, help="gradient steps per collection (default: the recipes')")
     p.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
                    help="wall seconds (default) or the process's CPU seconds (for a machine shared with other work)")
     p.add_argument("--minibatches", type=int, nargs="*", default=[32, 256, 1024],
                    help="minibatch sizes of the second table (default 32 256 1024; none: skip it)")
     args = p.parse_args(argv)
-    for name in ("iterations", "num_envs", "threads"):
-        if getattr(args, name) < 1:
+    for name in ("iterations", "num_envs", "threads", "frames_per_batch", "updates"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if any(m < 1 for m in args.minibatches):
         p.error(f"--minibatches must be >= 1, got {args.minibatches}")
