@@ -309,6 +309,14 @@ class TrainConfig(Config):
             binds. Small steps around a winning incumbent keep candidates near it, so the gate
             can accept better ones instead of rejecting every candidate (``docs/maddpg.md``,
             "Small actor steps once the gate binds"). Needs ``revert_margin``.
+        gate_population: not in the paper (off with ``0``): at every gate evaluation this many
+            more candidates, the incumbent with ``N(0, gate_sigma²)`` noise on each actor
+            parameter, are played beside the incumbent and the trained candidate, all on the
+            same fresh battles (``eval_battles`` each, seed ``eval_seed`` + the gate's number);
+            a perturbed candidate that beats both becomes the incumbent, otherwise the usual
+            gate decides on the trained one (:mod:`uavswarm.maddpg.population`). Needs
+            ``revert_margin``.
+        gate_sigma: the noise std per actor parameter of those candidates (``> 0``).
         checkpoint_every: save a checkpoint every this many iterations; 0 disables.
         keep_checkpoints: how many complete checkpoints to keep.
         progress_bar: show a tqdm bar.
@@ -327,6 +335,8 @@ class TrainConfig(Config):
     eval_seed: int | None = None
     revert_margin: float | None = None
     gate_actor_lr: float | None = None
+    gate_population: int = 0
+    gate_sigma: float = 3e-4
     checkpoint_every: int = 100
     keep_checkpoints: int = 2
     progress_bar: bool = True
@@ -352,6 +362,10 @@ class TrainConfig(Config):
             check_range("gate_actor_lr", self.gate_actor_lr, 0.0, 1.0, low_open=True)
             if self.revert_margin is None:
                 raise ConfigError(f"gate_actor_lr={self.gate_actor_lr} needs revert_margin (the gate whose rejections switch it on)")
+        check_range("gate_population", self.gate_population, 0)
+        check_range("gate_sigma", self.gate_sigma, 0.0, 1.0, low_open=True)
+        if self.gate_population and self.revert_margin is None:
+            raise ConfigError(f"gate_population={self.gate_population} needs revert_margin (the gate it adds candidates to)")
         check_range("checkpoint_every", self.checkpoint_every, 0)
         check_range("keep_checkpoints", self.keep_checkpoints, 1)
         check_device("device", self.device)

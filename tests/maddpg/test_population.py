@@ -1,0 +1,124 @@
+"""The policy gate's population of perturbed candidates (train.gate_population)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict.nn import TensorDictSequential
+from tests.maddpg.test_trainer import MAX_STEPS, _result, env_fn, small_recipe
+
+from uavswarm.config import ConfigError
+from uavswarm.envs import SwarmEnv
+from uavswarm.maddpg import population as pop
+from uavswarm.maddpg.evaluation import evaluate
+from uavswarm.maddpg.trainer import MADDPGTrainer
+
+
+def population_recipe(p=2, sigma=1e-2, margin=10.0):
+    r = small_recipe()
+    return r.replace(train=r.train.replace(eval_every=1, eval_seed=77, eval_battles=3, revert_margin=margin,
+                                           gate_population=p, gate_sigma=sigma, checkpoint_every=0))
+
+
+def test_config_needs_the_gate_and_a_positive_sigma():
+    r = small_recipe()
+    with pytest.raises(ConfigError, match="gate_population=2 needs revert_margin"):
+        r.train.replace(gate_population=2)
+    with pytest.raises(ConfigError, match="gate_population"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_population=-1)
+    with pytest.raises(ConfigError, match="gate_sigma"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_population=2, gate_sigma=0.0)
+    with pytest.raises(ConfigError, match="gate_sigma"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_population=2, gate_sigma=float("nan"))
+    assert r.train.gate_population == 0  # off by default
+
+
+def test_perturbation_touches_the_actors_only_with_the_given_std():
+    trainer = MADDPGTrainer(population_recipe(), env_fn=env_fn)
+    state = trainer.learner.actor_state()
+    a = pop.perturb_actor_state(state, 0.05, torch.Generator().manual_seed(1))
+    b = pop.perturb_actor_state(state, 0.05, torch.Generator().manual_seed(1))
+    diffs = []
+    for key, value in state["modules"].items():
+        assert torch.equal(a["modules"][key], b["modules"][key])  # the generator decides
+        if key.startswith("actors."):
+            diffs.append((a["modules"][key] - value).flatten())
+        else:  # target actors unchanged
+            assert torch.equal(a["modules"][key], value)
+    noise = torch.cat(diffs)
+    assert noise.numel() > 1000 and abs(float(noise.std()) - 0.05) < 0.005 and abs(float(noise.mean())) < 0.005
+    with pytest.raises(ValueError, match="sigma"):
+        pop.perturb_actor_state(state, float("nan"), torch.Generator())
+
+
+def test_population_policy_acts_with_each_policy_in_its_block():
+    t1 = MADDPGTrainer(population_recipe(), env_fn=env_fn)
+    torch.manual_seed(5)
+    t2 = MADDPGTrainer(population_recipe().replace(train=population_recipe().train.replace(seed=9)), env_fn=env_fn)
+    policy = pop.PopulationPolicy([t1.learner.policy, t2.learner.policy], 3, ["detect", "attack"])
+    env = SwarmEnv("train-1", num_envs=6, seed=0)
+    td = env.reset()
+    out = policy(td.clone())
+    for c, trainer in enumerate((t1, t2)):
+        alone = trainer.learner.policy(td[c * 3:(c + 1) * 3].clone())
+        for g in ("detect", "attack"):
+            torch.testing.assert_close(out[g, "action"][c * 3:(c + 1) * 3], alone[g, "action"])
+    assert not torch.allclose(out["attack", "action"][:3], out["attack", "action"][3:])
+    with pytest.raises(ValueError, match="needs 6 battles"):
+        policy(env.reset()[:4])
+
+
+def test_one_state_population_is_a_plain_evaluation():
+    trainer = MADDPGTrainer(population_recipe(), env_fn=env_fn)
+    env = SwarmEnv("train-1", num_envs=4, seed=0, max_steps=MAX_STEPS)
+    (res,) = pop.evaluate_population(trainer.learner.actors, [trainer.learner.actor_state()], env, 4, seed=31)
+    ref = evaluate(TensorDictSequential(*trainer.learner.actors.values()),
+                   env=SwarmEnv("train-1", num_envs=4, seed=0, max_steps=MAX_STEPS), num_battles=4, seed=31)
+    for metric in ("reward", "success_rate", "ruin_number"):
+        torch.testing.assert_close(res.per_battle[metric], ref.per_battle[metric])
+
+
+def _scripted(scores):
+    def fake(actors, states, env, battles, seed, scratch=None):
+        assert len(states) == len(scores)
+        return [_result(s) for s in scores]
+    return fake
+
+
+def test_a_perturbed_candidate_that_beats_both_becomes_the_incumbent(monkeypatch):
+    """Scores [incumbent, trained, perturbed...]: the best perturbed copy above both is taken, and the learner trains on from it."""
+    trainer = MADDPGTrainer(population_recipe(p=2), env_fn=env_fn)
+    generator = torch.Generator().manual_seed(trainer.recipe.train.seed * 1_000_003)
+    expected = [pop.perturb_actor_state(trainer.incumbent, 1e-2, generator) for _ in range(2)][1]
+    monkeypatch.setattr(pop, "evaluate_population", _scripted([40.0, 30.0, 20.0, 60.0]))
+    result, reverted = trainer.population_gate()
+    assert not reverted and float(result.success_rate.mean) == 30.0
+    assert trainer.perturbed_accepted == 1 and trainer.population_gates == 1
+    for key, value in expected["modules"].items():
+        if key.startswith("actors."):
+            torch.testing.assert_close(trainer.incumbent["modules"][key], value)
+            torch.testing.assert_close(trainer.learner.state_dict()[key], value)
+            torch.testing.assert_close(trainer._acting.state_dict()[key[len("actors."):]], value)
+    assert trainer.best["success_rate"] == 60.0
+
+
+def test_without_a_better_perturbation_the_usual_gate_decides(monkeypatch):
+    trainer = MADDPGTrainer(population_recipe(p=2, margin=10.0), env_fn=env_fn)
+    monkeypatch.setattr(pop, "evaluate_population", _scripted([40.0, 50.0, 45.0, 50.0]))  # ties do not win
+    _, reverted = trainer.population_gate()
+    assert not reverted and trainer.perturbed_accepted == 0  # the trained candidate, within the margin
+    monkeypatch.setattr(pop, "evaluate_population", _scripted([50.0, 10.0, 20.0, 5.0]))
+    _, reverted = trainer.population_gate()
+    assert reverted and trainer.reverts == 1  # 10 is more than 10 points below the best (50)
+    assert trainer.population_gates == 2
+
+
+def test_training_with_a_population_runs_and_resumes_its_counters(tmp_path):
+    recipe = population_recipe(p=1)
+    recipe = recipe.replace(train=recipe.train.replace(checkpoint_every=2))
+    trainer = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn)
+    last = trainer.train(frames=96, progress=False)
+    assert trainer.population_gates == 3 and "eval/incumbent_success_rate" in last
+    assert last["eval/perturbed_accepted"] == trainer.perturbed_accepted
+    resumed = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn, resume=True)
+    assert (resumed.population_gates, resumed.perturbed_accepted) == (trainer.population_gates, trainer.perturbed_accepted)
