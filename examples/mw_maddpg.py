@@ -462,9 +462,9 @@ def write_plots(units: list[dict], out: Path) -> list[Path]:
                                        title=f"meta-test: {label} against adaptation frames (mean ± std over seeds)"))
     mw = [u for u in units if u["method"] == "mw-maddpg" and u.get("weights_history")]
     if mw:
-        written.append(plot_weights(torch.tensor(mw[0]["weights_history"]), out / "task_weights.png",
-                                    labels=mw[0].get("task_names"),
-                                    title=f"MW-MADDPG task weights W_k over the meta steps (seed {mw[0]['seed']})"))
+        written.append(plot_weights({f"seed {u['seed']}": torch.tensor(u["weights_history"]) for u in mw},
+                                    out / "task_weights.png", labels=mw[0].get("task_names"),
+                                    title="MW-MADDPG task weights W_k over the meta steps"))
     return written
 
 

@@ -36,7 +36,7 @@ def _save(plt, fig, path: str | Path) -> Path:
 
 
 def plot_weights(
-    weights: torch.Tensor | Sequence[Sequence[float]],
+    weights: torch.Tensor | Sequence[Sequence[float]] | Mapping[str, torch.Tensor | Sequence[Sequence[float]]],
     path: str | Path,
     *,
     title: str = "",
@@ -45,7 +45,9 @@ def plot_weights(
     """Plot the normalized task weights ``W_k`` against the meta step; one line per task k.
 
     Args:
-        weights: ``(meta_steps, K)`` (``MetaTrainer.weights_history``).
+        weights: ``(meta_steps, K)`` (``MetaTrainer.weights_history``), or a mapping
+            ``{panel title: (meta_steps, K)}`` (e.g. one entry per seed), drawn side by side
+            on a shared ``W`` axis.
         path: the PNG to write.
         title: figure title.
         labels: the K task names (e.g. ``MetaMADDPGTrainer.task_names``), shown in the legend.
@@ -55,27 +57,43 @@ def plot_weights(
 
     Examples:
         >>> import tempfile, os
-        >>> p = plot_weights(torch.tensor([[0.5, 0.5], [0.45, 0.55]]), os.path.join(tempfile.mkdtemp(), "w.png"),
+        >>> folder = tempfile.mkdtemp()
+        >>> p = plot_weights(torch.tensor([[0.5, 0.5], [0.45, 0.55]]), os.path.join(folder, "w.png"),
         ...                  labels=["train-1", "train-2"])
         >>> p.suffix
         '.png'
+        >>> p = plot_weights({"seed 0": [[0.45, 0.55]], "seed 1": [[0.52, 0.48], [0.6, 0.4]]},
+        ...                  os.path.join(folder, "seeds.png"))
     """
-    W = torch.as_tensor(weights, dtype=torch.float64)
-    if W.ndim != 2 or W.shape[0] == 0:
-        raise ValueError(f"weights must have shape (meta_steps, K) with at least one step, got {tuple(W.shape)}")
-    if labels is not None and len(labels) != W.shape[1]:
-        raise ValueError(f"labels has {len(labels)} names for {W.shape[1]} task weights")
+    panels = dict(weights) if isinstance(weights, Mapping) else {"": weights}
+    if not panels:
+        raise ValueError("weights is an empty mapping: nothing to plot")
+    panels = {name: torch.as_tensor(W, dtype=torch.float64) for name, W in panels.items()}
+    for name, W in panels.items():
+        if W.ndim != 2 or W.shape[0] == 0:
+            where = f"weights[{name!r}]" if name else "weights"
+            raise ValueError(f"{where} must have shape (meta_steps, K) with at least one step, got {tuple(W.shape)}")
+    K = {W.shape[1] for W in panels.values()}
+    if len(K) != 1:
+        raise ValueError(f"every panel must have the same number of task weights, got {sorted(K)}")
+    K = K.pop()
+    if labels is not None and len(labels) != K:
+        raise ValueError(f"labels has {len(labels)} names for {K} task weights")
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 3.5), dpi=100)
-    steps = torch.arange(1, W.shape[0] + 1)
-    for k in range(W.shape[1]):
-        name = f"$W_{k}$" if labels is None else f"$W_{k}$ ({labels[k]})"
-        ax.plot(steps.numpy(), W[:, k].numpy(), label=name, lw=1.2, marker="o" if W.shape[0] <= 40 else None, ms=3)
-    ax.axhline(1.0 / W.shape[1], color="grey", lw=0.8, ls="--", label="uniform (MAML)")
-    ax.set_xlabel("meta step")
-    ax.set_ylabel("normalized task weight $W_k$")
-    ax.set_title(title or "MW-MADDPG task weights (eq. 19-20)")
-    ax.legend(loc="best", fontsize=8)
+    fig, axes = plt.subplots(1, len(panels), figsize=(7 if len(panels) == 1 else 4.5 * len(panels), 3.5),
+                             dpi=100, sharey=True, squeeze=False)
+    for ax, (name, W) in zip(axes[0], panels.items()):
+        steps = torch.arange(1, W.shape[0] + 1)
+        for k in range(K):
+            line = f"$W_{k}$" if labels is None else f"$W_{k}$ ({labels[k]})"
+            ax.plot(steps.numpy(), W[:, k].numpy(), label=line, lw=1.2, marker="o" if W.shape[0] <= 40 else None, ms=3)
+        ax.axhline(1.0 / K, color="grey", lw=0.8, ls="--", label="uniform (MAML)")
+        ax.set_xlabel("meta step")
+        if name:
+            ax.set_title(name, fontsize=9)
+    axes[0][0].set_ylabel("normalized task weight $W_k$")
+    axes[0][0].legend(loc="best", fontsize=8)
+    fig.suptitle(title or "MW-MADDPG task weights (eq. 19-20)", fontsize=11)
     return _save(plt, fig, path)
 
 
