@@ -29,25 +29,25 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, ReplayBuffer
 
 from uavswarm.replay import RewardTDPrioritizedSampler
-from uavswarm.replay.sampler import _unique_last
 
 PER_NAME = "TorchRL PrioritizedSampler a=0.6 b=0.4"
 
 
 class _NaiveRewardTD(RewardTDPrioritizedSampler):
-    """Same semantics, but all TD ranks recomputed by a full sort of the N priorities per cycle."""
+    """Same semantics, but both rank orders rebuilt by full sorts of the N priorities per cycle."""
 
-    def _apply_td(self) -> None:
+    def _apply_td(self, distribution: bool = True) -> None:
         self._td_calls = 0
         if not self._pending_td:
             return
         index = torch.cat([i for i, _ in self._pending_td])
         value = torch.cat([v for _, v in self._pending_td])
         self._pending_td = []
-        slots, last = _unique_last(index)
-        values = self._td.values.clone()
-        values[slots] = value[last]
-        self._td.reset_from_values(values, self._td.occupied.clone())
+        engine = self._engine
+        slots, value = engine.last_unique(index, value)
+        td = engine.td_value.clone()
+        td[slots] = value
+        engine.load(td, engine.reward_value.clone(), engine.occupied.clone(), engine.count.clone())
         self._dist_valid = False
 
 

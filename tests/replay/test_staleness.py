@@ -149,14 +149,9 @@ def test_stale_checkpoint_restores_the_rejection_state(rng, buffer_factory):
         restored_rb.update_priority(b["index"], td)
 
 
-def test_stale_state_fits_the_memory_budget():
-    """refresh_every > 1 holds a float64 running sum instead of block sums and ρ·rank_r."""
+def test_state_fits_the_memory_budget():
+    """Both modes hold the same state: at most 64 bytes per slot at the paper's capacity."""
     from uavswarm.replay import RewardTDPrioritizedSampler
 
     for k in (1, 16):
-        sampler = RewardTDPrioritizedSampler(100_000, refresh_every=k)
-        sampler._td._fold()
-        sampler._reward._fold()
-        sampler._td._snapshot = torch.zeros(100_000)  # as when full
-        sampler._reward._snapshot = torch.zeros(100_000)
-        assert sampler.nbytes_per_slot() <= 64
+        assert RewardTDPrioritizedSampler(100_000, refresh_every=k).nbytes_per_slot() <= 64
