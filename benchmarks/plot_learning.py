@@ -1,25 +1,28 @@
 """Plot the learning benchmark: success rate against training minutes, one line per run.
 
-Reads the Markdown reports that ``benchmarks/learning_maddpg.py --out FILE`` writes (one per
-seed or recipe) and draws each run's success rate of the noise-free policy against wall-clock
-training minutes, with the random, charge and scripted baselines of the first report as
-dashed lines, so several seeds read at a glance.
+Reads the runs that ``benchmarks/learning_maddpg.py`` writes (the Markdown table of ``--out``
+or ``<out-dir>/<scenario>/seed<S>.md``, or the run's ``seed<S>.json``; one per seed or recipe)
+and draws each run's success rate of the noise-free policy against wall-clock training
+minutes, with the random, charge and scripted baselines of the first run (or given ones) as
+grey lines and, with ``--threshold``, a target level, so several seeds read at a glance.
+``learning_maddpg.py`` draws its per-scenario plots with :func:`plot_reports`.
 
 Run::
 
-    for s in 0 1; do OMP_NUM_THREADS=1 python benchmarks/learning_maddpg.py --seed $s \\
-        --out runs/learning/seed$s.md & done; wait
-    python benchmarks/plot_learning.py runs/learning/seed*.md --out runs/learning/success.png
+    python benchmarks/learning_maddpg.py --seeds 0 1 --jobs 2 --out-dir runs/learning
+    python benchmarks/plot_learning.py runs/learning/train-1/seed*.json --threshold 80 \\
+        --out runs/learning/success.png
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import sys
 from pathlib import Path
 
-__all__ = ["parse_report", "plot_reports"]
+__all__ = ["parse_report", "read_run", "plot_reports"]
 
 _HEADER = re.compile(r"^# MADDPG learning on (?P<scenario>\S+) \(recipe `(?P<recipe>[^`]+)`, seed (?P<seed>-?\d+)\)")
 
@@ -84,13 +87,54 @@ def parse_report(text: str) -> dict:
     return out
 
 
-def plot_reports(reports: list[dict], path: str | Path, *, title: str | None = None) -> Path:
-    """Draw the success curves of ``reports`` (from :func:`parse_report`) into a PNG.
+def read_run(path: str | Path) -> dict:
+    """One run of ``learning_maddpg.py`` from its Markdown table or its JSON record.
 
     Args:
-        reports: parsed reports; their baselines are drawn from the first one.
+        path: a ``.md`` report (:func:`parse_report`) or a run's ``.json``.
+
+    Returns:
+        The :func:`parse_report` form: ``baselines`` as ``{name: success %}``; a JSON record
+        keeps its other keys (``scheduled``, ``updates``, ``settings``, …).
+
+    Raises:
+        OSError: the file cannot be read.
+        ValueError: it is neither such a report nor such a record.
+
+    Examples:
+        >>> import tempfile
+        >>> p = Path(tempfile.mkdtemp()) / "seed0.json"
+        >>> _ = p.write_text('{"scenario": "train-1", "recipe": "x.toml", "seed": 0, "minutes": [0.0, 2.0], '
+        ...                  '"frames": [0, 9], "success": [0.0, 50.0], "reward": [0.0, 1.0], '
+        ...                  '"baselines": {"charge": {"success": 70.0, "reward": 3.0, "ruin_number": 1.0}}}')
+        >>> read_run(p)["baselines"]
+        {'charge': 70.0}
+    """
+    path = Path(path)
+    text = path.read_text()
+    if path.suffix != ".json":
+        return parse_report(text)
+    try:
+        run = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"not a learning_maddpg.py record: {err}") from None
+    if not isinstance(run, dict) or not all(k in run for k in ("seed", "minutes", "success", "baselines")):
+        raise ValueError("not a learning_maddpg.py record: no seed, minutes, success or baselines")
+    base = {k: v["success"] if isinstance(v, dict) else v for k, v in run["baselines"].items()}
+    return {**run, "baselines": base}
+
+
+def plot_reports(reports: list[dict], path: str | Path, *, title: str | None = None,
+                 baselines: dict[str, float] | None = None, threshold: float | None = None) -> Path:
+    """Draw the success curves of ``reports`` (from :func:`parse_report` or :func:`read_run`) into a PNG.
+
+    Args:
+        reports: parsed reports, one line each (labelled by seed).
         path: the PNG to write (its folder is created).
         title: the figure title (default: scenario and recipe of the first report).
+        baselines: ``{name: success %}`` drawn as horizontal grey lines (default: the first
+            report's).
+        threshold: a success rate % drawn as a red dotted target line (default: none).
 
     Returns:
         ``path`` as a :class:`~pathlib.Path`.
@@ -114,9 +158,11 @@ def plot_reports(reports: list[dict], path: str | Path, *, title: str | None = N
         ax.plot(r["minutes"], r["success"], marker="o", ms=3.5, lw=1.6, label=f"seed {r['seed']}")
     # greys, so that no baseline shares a colour with a run's line
     styles = {"scripted": ("#222", "--"), "charge": ("#666", ":"), "random": ("#aaa", "-.")}
-    for name, value in reports[0]["baselines"].items():
+    for name, value in (reports[0]["baselines"] if baselines is None else baselines).items():
         color, ls = styles.get(name, ("#555", "--"))
         ax.axhline(value, color=color, ls=ls, lw=1.2, label=f"{name} ({value:.0f} %)")
+    if threshold is not None:
+        ax.axhline(threshold, color="#c33", ls=(0, (1, 2)), lw=1.2, label=f"target {threshold:g} %")
     first = reports[0]
     ax.set_title(title or f"MADDPG on {first['scenario']}: recipe {first['recipe']}", fontsize=10)
     ax.set_xlabel("training minutes (wall clock, one CPU thread per run)")
@@ -132,17 +178,18 @@ def plot_reports(reports: list[dict], path: str | Path, *, title: str | None = N
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("reports", nargs="+", help="Markdown reports written by learning_maddpg.py --out")
+    p.add_argument("reports", nargs="+", help="runs of learning_maddpg.py: Markdown tables (.md) or records (.json)")
     p.add_argument("--out", required=True, help="PNG to write")
     p.add_argument("--title", default=None, help="figure title (default: scenario and recipe)")
+    p.add_argument("--threshold", type=float, default=None, help="draw a target success rate %% line (e.g. 80)")
     args = p.parse_args(argv)
     reports = []
     for name in args.reports:
         try:
-            reports.append(parse_report(Path(name).read_text()))
+            reports.append(read_run(name))
         except (OSError, ValueError) as err:
             raise SystemExit(f"error: {name}: {err}") from None
-    print(plot_reports(reports, args.out, title=args.title))
+    print(plot_reports(reports, args.out, title=args.title, threshold=args.threshold))
     return 0
 
 
