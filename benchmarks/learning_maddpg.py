@@ -52,7 +52,7 @@ Run::
 
     OMP_NUM_THREADS=1 python benchmarks/learning_maddpg.py --minutes 30 --out runs/learning_maddpg.md
     python benchmarks/learning_maddpg.py --seeds 0 1 2 3 4 --scenarios train-1 test-2 --jobs 2 \
-        --minutes 15 --eval-every 1 --battles 64 --resume
+        --minutes 15 --eval-every 2.5 --battles 64 --resume
     OMP_NUM_THREADS=1 python benchmarks/learning_maddpg.py --recipe recipes/maddpg_per.toml --minutes 4 \
         --eval-every 0.75 --env command_post=[120,160] --env airport=[5,230] \
         --env "fire_units=[[230,20],[230,40],[230,60]]"
