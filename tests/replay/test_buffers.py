@@ -6,7 +6,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torch import nn
-from torchrl.data import Bounded, LazyTensorStorage, OneHot, ReplayBuffer, TensorDictReplayBuffer
+from torchrl.data import Bounded, LazyTensorStorage, OneHot, PrioritizedSampler, ReplayBuffer, TensorDictReplayBuffer
+from torchrl.data.replay_buffers import RemoteTensorDictReplayBuffer
 from torchrl.modules import Actor, QValueActor, ValueOperator
 from torchrl.objectives import DDPGLoss, DQNLoss
 
@@ -50,20 +51,25 @@ def test_works_in_each_buffer_class_with_lazy_tensor_storage(buffer_cls, eq25):
     np.testing.assert_allclose(sampler.probabilities().numpy(), eq25(td_abs.numpy(), reward), rtol=1e-5)
 
 
-def test_torchrl_tensordict_buffer_ignores_our_sampler_but_ours_does_not():
-    """The torchrl 0.14.1 trap: TensorDictReplayBuffer.update_tensordict_priority returns without
-    effect unless the sampler is a PrioritizedSampler. RewardTDReplayBuffer reaches ours."""
-    results = {}
-    for cls in (TensorDictReplayBuffer, RewardTDReplayBuffer):
-        sampler = RewardTDPrioritizedSampler(32, reward_key=("next", "reward"), psi=np.inf)
-        rb = cls(storage=LazyTensorStorage(32), sampler=sampler, batch_size=16)
-        rb.extend(_transitions(32))
-        before = sampler.probabilities().clone()
-        batch = rb.sample()
-        batch["td_error"] = torch.linspace(0.0, 5.0, 16)
-        rb.update_tensordict_priority(batch)
-        results[cls] = not torch.equal(before, sampler.probabilities())
-    assert results == {TensorDictReplayBuffer: False, RewardTDReplayBuffer: True}
+@pytest.mark.parametrize("buffer_cls", [TensorDictReplayBuffer, RemoteTensorDictReplayBuffer, RewardTDReplayBuffer])
+def test_update_tensordict_priority_reaches_the_sampler_in_every_tensordict_buffer(buffer_cls):
+    """TorchRL's TensorDictReplayBuffer hands update_tensordict_priority only to a
+    PrioritizedSampler; ours is registered as one, so a sampled batch's "td_error" becomes the
+    TD priority |td_error| + ε of its slots in TorchRL's classes as in ours."""
+    sampler = RewardTDPrioritizedSampler(32, reward_key=("next", "reward"), psi=np.inf)
+    assert isinstance(sampler, PrioritizedSampler)
+    rb = buffer_cls(storage=LazyTensorStorage(32), sampler=sampler, batch_size=16)
+    rb.extend(_transitions(32))
+    before = sampler.probabilities().clone()
+    batch = rb.sample()
+    batch["td_error"] = torch.linspace(0.0, 5.0, 16)
+    rb.update_tensordict_priority(batch)
+    index = batch["index"]
+    last = {int(i): float(v) for i, v in zip(index, batch["td_error"])}  # repeated slots: the last wins
+    got = sampler.priorities()["td"]
+    for slot, td in last.items():
+        assert got[slot].item() == pytest.approx(td + 1e-4)
+    assert not torch.equal(before, sampler.probabilities())
 
 
 def _dqn():

@@ -1,13 +1,13 @@
-"""A ``TensorDictReplayBuffer`` under which TD errors reach the Reward-TD sampler.
+"""A ``TensorDictReplayBuffer`` for the Reward-TD sampler: several priority keys, |·| first.
 
-In torchrl 0.14.1 :meth:`TensorDictReplayBuffer.update_tensordict_priority` returns silently
-unless the sampler is a ``PrioritizedSampler``, so the usual recipe line
-``rb.update_tensordict_priority(batch)`` after a loss step would never update our ranks. This
-subclass keeps TorchRL's call path and makes it work for
-:class:`~uavswarm.replay.RewardTDPrioritizedSampler`; it also accepts several priority keys
-(one per agent group, e.g. ``[("detect", "td_error"), ("attack", "td_error")]``) and binds a
-:class:`~uavswarm.replay.ForgettingWriter` to the sampler. With any other sampler it behaves
-exactly like its parent, so PER and uniform baselines use the same class.
+TorchRL's own ``TensorDictReplayBuffer`` hands ``update_tensordict_priority(batch)`` to the
+sampler (ours registers as a ``PrioritizedSampler``) with one priority key, reduced by the mean
+over trailing dimensions. This subclass keeps TorchRL's call path and adds what multi-agent
+recipes need: several priority keys (one per agent group, e.g.
+``[("detect", "td_error"), ("attack", "td_error")]``), ``|·|`` before the mean, a batch without
+any priority key left as it is (instead of TorchRL's reset to the default priority), and a
+:class:`~uavswarm.replay.ForgettingWriter` bound to the sampler. With any other sampler it
+behaves exactly like its parent, so PER and uniform baselines use the same class.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ __all__ = ["RewardTDReplayBuffer"]
 
 
 class RewardTDReplayBuffer(TensorDictReplayBuffer):
-    """``TensorDictReplayBuffer`` whose priority updates reach :class:`RewardTDPrioritizedSampler`.
+    """``TensorDictReplayBuffer`` that hands :class:`RewardTDPrioritizedSampler` several TD keys, ``|·|`` first.
 
     Keyword Args:
         priority_key: nested key of the TD error a loss writes (default ``"td_error"``), or a

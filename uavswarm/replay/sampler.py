@@ -27,7 +27,7 @@ from typing import Any, Literal, Sequence
 
 import torch
 from tensordict import is_tensor_collection
-from torchrl.data.replay_buffers.samplers import Sampler
+from torchrl.data.replay_buffers.samplers import PrioritizedSampler, Sampler
 from torchrl.data.replay_buffers.storages import Storage
 
 from uavswarm.config import ConfigError, check_choice, check_range
@@ -338,8 +338,16 @@ class RewardTDPrioritizedSampler(Sampler):
         if bad:
             raise ValueError("update_priority: priority contains NaN or inf")
         if empty >= 0:
-            holes = index[(index >= 0) & ~self._engine.occupied[index.clamp(min=0)]]
-            raise IndexError(f"update_priority: slots {holes.tolist()[:8]} hold no data")
+            holes = index[(index >= 0) & ~self._engine.occupied[index.clamp(min=0)]].unique()
+            storage = storage if storage is not None else self._storage_ref() if self._storage_ref else None
+            held = len(storage) if storage is not None else 0
+            if not bool((holes < held).all()):
+                raise IndexError(f"update_priority: slots {holes[holes >= held].tolist()[:8]} hold no data")
+            # The storage holds items that were not written through this sampler's buffer (a
+            # TensorStorage built on data, which TorchRL's buffers give the default priority
+            # when they start): as for TorchRL's PER, they are items from now on.
+            self._mark_written(holes)
+            self._flush(storage)
         if low < 0:
             keep = index >= 0  # -1 marks "do not update" (TorchRL's MaxValueWriter convention)
             index, value = index[keep], value[keep]
@@ -643,6 +651,13 @@ class RewardTDPrioritizedSampler(Sampler):
         )
 
 
+# A prioritized sampler in TorchRL's sense (update_priority, default_priority): registered as a
+# virtual subclass, TorchRL's own buffers treat it as one — TensorDictReplayBuffer's
+# update_tensordict_priority reaches it, and a buffer built on a storage that already holds data
+# hands those items to it with the default priority. No PrioritizedSampler code is inherited.
+PrioritizedSampler.register(RewardTDPrioritizedSampler)
+
+
 def _unique_last(index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Unique slots (ascending) and, for each, the position of its last occurrence in ``index``."""
     slots, inverse = torch.unique(index, return_inverse=True)
@@ -658,7 +673,7 @@ def _stored_rewards(data: Any, key: NestedKey, k: int) -> torch.Tensor:
     ``data`` is what the storage returns: a TensorDict (or tensorclass) with batch size ``k``,
     or, from a ``ListStorage``, a list of ``k`` of them.
     """
-    if isinstance(data, (list, tuple)):
+    if isinstance(data, list):  # a ListStorage's items (a tuple would be a pytree)
         bad = next((item for item in data if not is_tensor_collection(item)), None)
         if bad is not None:
             raise TypeError(

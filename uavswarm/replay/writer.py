@@ -12,7 +12,9 @@ items first, the oldest first among equals). The FIFO ablation is TorchRL's own
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -39,7 +41,9 @@ class ForgettingWriter(RoundRobinWriter):
 
     A batch larger than the capacity keeps its last ``capacity`` items (as round-robin
     writing does). Slots are written in this order: free slots first (ascending), then the
-    victims, lowest priority first.
+    victims, lowest priority first. A slot is free until this writer has written it (a
+    ``TensorStorage`` built on preallocated data counts as empty), which its ``state_dict`` and
+    ``dumps`` keep.
 
     Examples:
         >>> import torch
@@ -57,6 +61,7 @@ class ForgettingWriter(RoundRobinWriter):
     def __init__(self, sampler: Any = None, *, compilable: bool = False, track_generations: bool = False) -> None:
         super().__init__(compilable=compilable, track_generations=track_generations)
         self._sampler = None
+        self._filled = 0  # slots 0.._filled-1 have been written since the storage was empty
         if sampler is not None:
             self.bind(sampler)
 
@@ -77,9 +82,10 @@ class ForgettingWriter(RoundRobinWriter):
         """Free slots in order, then the lowest-priority victims, for ``batch_size`` writes."""
         storage = self._storage
         capacity = storage.max_size
-        filled = len(storage)
+        filled = self._filled
         n_free = min(batch_size, capacity - filled)
         free = torch.arange(filled, filled + n_free, dtype=torch.long)
+        self._filled = filled + n_free
         n_evict = batch_size - n_free
         if n_evict == 0:
             return free
@@ -96,7 +102,7 @@ class ForgettingWriter(RoundRobinWriter):
         self._write_count += 1
         self._storage.set(index, data)
         self._bump_generation(index, data)
-        self._cursor = len(self._storage) % self._storage.max_size
+        self._cursor = self._filled % self._storage.max_size
         self._mark_update_entities(index)
         return index
 
@@ -118,9 +124,31 @@ class ForgettingWriter(RoundRobinWriter):
         self._write_count += batch_size
         self._storage.set(index, data)
         self._bump_generation(index, data)
-        self._cursor = len(self._storage) % capacity
+        self._cursor = self._filled % capacity
         self._mark_update_entities(index)
         return index
 
+    def _empty(self, empty_write_count: bool = True) -> None:
+        super()._empty(empty_write_count=empty_write_count)
+        self._filled = 0
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "_filled": self._filled}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        super().load_state_dict(state_dict)
+        filled = state_dict.get("_filled")  # older checkpoints: as many as the storage holds
+        self._filled = int(filled) if filled is not None else (len(self._storage) if self._storage is not None else 0)
+
+    def dumps(self, path) -> None:
+        super().dumps(path)
+        (Path(path).absolute() / "forgetting_writer.json").write_text(json.dumps({"filled": self._filled}))
+
+    def loads(self, path) -> None:
+        super().loads(path)
+        extra = Path(path).absolute() / "forgetting_writer.json"
+        self._filled = json.loads(extra.read_text())["filled"] if extra.exists() else len(self._storage)
+
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(sampler={type(self._sampler).__name__ if self._sampler else None})"
+        sampler = type(self._sampler).__name__ if self._sampler else None
+        return f"{type(self).__name__}(sampler={sampler}, filled={self._filled})"
