@@ -117,8 +117,11 @@ def test_training_with_a_population_runs_and_resumes_its_counters(tmp_path):
     recipe = population_recipe(p=1)
     recipe = recipe.replace(train=recipe.train.replace(checkpoint_every=2))
     trainer = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn)
-    last = trainer.train(frames=96, progress=False)
-    assert trainer.population_gates == 3 and "eval/incumbent_success_rate" in last
+    trainer.train(frames=32, progress=False)
+    assert trainer.population_gates == 0  # no rejection yet: the plain gate, at full speed
+    trainer.reverts = 1  # as after a first rejection
+    last = trainer.train(frames=64, progress=False)
+    assert trainer.population_gates == 2 and "eval/incumbent_success_rate" in last
     assert last["eval/perturbed_accepted"] == trainer.perturbed_accepted
     resumed = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn, resume=True)
     assert (resumed.population_gates, resumed.perturbed_accepted) == (trainer.population_gates, trainer.perturbed_accepted)

@@ -309,8 +309,8 @@ class TrainConfig(Config):
             binds. Small steps around a winning incumbent keep candidates near it, so the gate
             can accept better ones instead of rejecting every candidate (``docs/maddpg.md``,
             "Small actor steps once the gate binds"). Needs ``revert_margin``.
-        gate_population: not in the paper (off with ``0``): at every gate evaluation this many
-            more candidates, the incumbent with ``N(0, gate_sigma²)`` noise on each actor
+        gate_population: not in the paper (off with ``0``): from the gate's first rejection on,
+            at every gate evaluation this many more candidates, the incumbent with ``N(0, gate_sigma²)`` noise on each actor
             parameter, are played beside the incumbent and the trained candidate, all on the
             same fresh battles (``eval_battles`` each, seed ``eval_seed`` + the gate's number);
             a perturbed candidate that beats both becomes the incumbent, otherwise the usual

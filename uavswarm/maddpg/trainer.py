@@ -418,7 +418,7 @@ class MADDPGTrainer:
                 self.iterations += 1
                 last = self._iteration_metrics(losses, t1 - t0, t2 - t1)
                 if tcfg.eval_every and self.iterations % tcfg.eval_every == 0:
-                    if tcfg.gate_population:
+                    if tcfg.gate_population and self.reverts > 0:  # from the gate's first rejection on
                         result, reverted = self.population_gate()
                     else:  # the candidate: the learner's own actors (the same as `policy` without a gate)
                         result = self.evaluate(seed=tcfg.eval_seed, policy=self.learner.policy)
@@ -557,6 +557,9 @@ class MADDPGTrainer:
     def population_gate(self) -> tuple[EvalResult, bool]:
         """One gate evaluation with ``train.gate_population`` perturbed candidates beside the trained one.
 
+        :meth:`train` calls it instead of :meth:`gate` from the gate's first rejection on:
+        before that every candidate is accepted, and copies of an incumbent that wins
+        nothing win nothing either, so the search for a first win keeps its full speed.
         The incumbent, the trained candidate (the learner's actors) and ``P`` copies of the
         incumbent with ``N(0, gate_sigma²)`` noise on their actor parameters play
         ``eval_battles`` noise-free battles each, in one batched env on the seed
