@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import time
 from pathlib import Path
 
 import pytest
@@ -46,6 +47,8 @@ def read_run_records(path: Path) -> list:
             continue
         length, kind = int.from_bytes(data[pos + 4:pos + 6], "little"), data[pos + 6]
         chunk = data[pos + _HEADER:pos + _HEADER + length]
+        if len(chunk) < length:  # the writer is still at it: the last chunk is not complete
+            break
         pos += _HEADER + length
         if kind == 1:
             raw.append(chunk)
@@ -84,15 +87,27 @@ def run_config(records) -> dict:
     return config
 
 
-def offline_runs(folder: Path) -> dict[str, tuple[Path, list]]:
-    """``{run name: (run folder, records)}`` of the offline runs under ``folder/wandb``."""
-    runs = {}
-    for run_dir in sorted((folder / "wandb").glob("offline-run-*")):
-        (record_file,) = run_dir.glob("run-*.wandb")
-        records = read_run_records(record_file)
-        run = next(r.run for r in records if r.WhichOneof("record_type") == "run")
-        runs[run.display_name] = (run_dir, records)
-    return runs
+def offline_runs(folder: Path, timeout: float = 20.0) -> dict[str, tuple[Path, list]]:
+    """``{run name: (run folder, records)}`` of the offline runs under ``folder/wandb``; a folder
+    without one record file holding a run record is named ``<no run record: folder name>``.
+
+    ``run.finish()`` returns once W&B's service has the run's exit, but the service writes the
+    record file's last blocks a moment later: wait (up to ``timeout`` s) until every run's file
+    holds its exit record.
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        runs, complete = {}, True
+        for run_dir in sorted((folder / "wandb").glob("offline-run-*")):
+            record_files = list(run_dir.glob("run-*.wandb"))
+            records = read_run_records(record_files[0]) if len(record_files) == 1 else []
+            kinds = [r.WhichOneof("record_type") for r in records]
+            complete &= "exit" in kinds
+            run = next((r.run for r, k in zip(records, kinds) if k == "run"), None)
+            runs[run.display_name if run is not None else f"<no run record: {run_dir.name}>"] = (run_dir, records)
+        if (complete and runs) or time.monotonic() > deadline:
+            return runs
+        time.sleep(0.1)
 
 
 def scalars(rows: list[dict]) -> dict[str, list[tuple[int, float]]]:
