@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import socket
 import time
 from pathlib import Path
 
@@ -136,14 +137,30 @@ def sha256(path: Path) -> str:
 
 @pytest.fixture
 def offline_wandb(tmp_path, monkeypatch):
-    """W&B offline, quiet, with every folder it writes (runs, cache, config, data) under ``tmp_path``."""
+    """W&B offline, quiet, with every folder it writes (runs, cache, config, data) under ``tmp_path``,
+    and no connection from this process to anything but this machine: one is refused, recorded,
+    and fails the test. (W&B's Go service is another process; the suite runs with no network.)"""
     for name, value in {"WANDB_MODE": "offline", "WANDB_SILENT": "true", "WANDB_DIR": str(tmp_path / "wandb_dir"),
                         "WANDB_CACHE_DIR": str(tmp_path / "wandb_cache"),
                         "WANDB_CONFIG_DIR": str(tmp_path / "wandb_config"),
                         "WANDB_DATA_DIR": str(tmp_path / "wandb_data")}.items():
         monkeypatch.setenv(name, value)
     monkeypatch.delenv("WANDB_API_KEY", raising=False)
-    return tmp_path
+    attempts = []
+    connect, connect_ex = socket.socket.connect, socket.socket.connect_ex
+
+    def local_only(real):
+        def guarded(sock, address):
+            if sock.family in (socket.AF_INET, socket.AF_INET6) and address[0] not in ("127.0.0.1", "::1", "localhost"):
+                attempts.append(address)
+                raise OSError(f"network connection to {address} refused by the test")
+            return real(sock, address)
+        return guarded
+
+    monkeypatch.setattr(socket.socket, "connect", local_only(connect))
+    monkeypatch.setattr(socket.socket, "connect_ex", local_only(connect_ex))
+    yield tmp_path
+    assert attempts == [], f"tried the network: {attempts}"
 
 
 def test_maddpg_example_with_logger_wandb_writes_scalars_config_and_the_gif(offline_wandb, capsys):
