@@ -407,6 +407,10 @@ def run_paths(out_dir: Path, scenario: str, seed: int) -> dict[str, Path]:
     return {ext: base.with_suffix(f".{ext}") for ext in ("md", "json", "log")}
 
 
+#: How a run measures its training minutes (``--clock``).
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
 def settings_of(args: argparse.Namespace) -> dict:
     """The settings of the command that a run's results depend on (recorded in its JSON).
 
@@ -422,7 +426,7 @@ def settings_of(args: argparse.Namespace) -> dict:
     recipe = Path(args.recipe)
     return {"recipe": recipe.name, "recipe_sha256": hashlib.sha256(recipe.read_bytes()).hexdigest(),
             "minutes": args.minutes, "eval_every": args.eval_every, "battles": args.battles,
-            "threads": args.threads, "env": list(args.env)}
+            "threads": args.threads, "env": list(args.env), "clock": args.clock}
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -566,10 +570,11 @@ def run_pair(args: argparse.Namespace, scenario_name: str, seed: int) -> tuple[s
     lines.append(row(0.0, 0.0))
     train_s, every, budget = 0.0, args.eval_every * 60, args.minutes * 60
     next_eval = every
+    now = CLOCKS[args.clock]
     while train_s < budget:
-        t0 = time.perf_counter()
+        t0 = now()
         trainer.train(frames=fpb, progress=False)
-        train_s += time.perf_counter() - t0
+        train_s += now() - t0
         if train_s >= next_eval or train_s >= budget:
             # the evaluation stands for the last scheduled minute it has passed (or the budget)
             k = math.floor(train_s / every + 1e-9)
@@ -597,7 +602,7 @@ def run_pair(args: argparse.Namespace, scenario_name: str, seed: int) -> tuple[s
         f"--recipe {args.recipe} ")
     lines += ["", f"Command: `OMP_NUM_THREADS={args.threads} python benchmarks/learning_maddpg.py {recipe_arg}"
                   f"--minutes {args.minutes:g} --eval-every {args.eval_every:g} --battles {args.battles} "
-                  f"--scenario {scenario_name} --seed {seed}"
+                  f"--scenario {scenario_name} --seed {seed}" + (" --clock cpu" if args.clock == "cpu" else "")
                   + "".join(f" --env '{pair}'" for pair in args.env) + "`"]
     record["complete"] = True
     return "\n".join(lines) + "\n", record
@@ -615,14 +620,14 @@ def pair_command(args: argparse.Namespace, scenario: str, seed: int, out_dir: Pa
 
     Examples:
         >>> args = build_parser().parse_args(["--seeds", "0", "1", "--minutes", "12", "--env", "dt=20"])
-        >>> pair_command(args, "test-2", 1, Path("runs/x"))[2:][-9:]
-        ['--battles', '128', '--threads', '1', '--out-dir', 'runs/x', '--no-summary', '--env', 'dt=20']
+        >>> pair_command(args, "test-2", 1, Path("runs/x"))[2:][-11:]
+        ['--battles', '128', '--threads', '1', '--out-dir', 'runs/x', '--no-summary', '--clock', 'wall', '--env', 'dt=20']
     """
     # the process runs in this one's working directory, so relative paths stay valid
     argv = [sys.executable, str(Path(__file__).resolve()), "--recipe", args.recipe,
             "--scenario", scenario, "--seed", str(seed), "--minutes", repr(args.minutes),
             "--eval-every", repr(args.eval_every), "--battles", str(args.battles), "--threads", str(args.threads),
-            "--out-dir", str(out_dir), "--no-summary"]
+            "--out-dir", str(out_dir), "--no-summary", "--clock", args.clock]
     for pair in args.env:
         argv += ["--env", pair]
     return argv
@@ -703,6 +708,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
                    help="scenario setting for training and evaluation (JSON value; repeatable)")
     p.add_argument("--jobs", type=int, default=1, help="runs at a time, each its own process (default 1)")
+    p.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                   help="what a training minute is: wall-clock (default) or the run's own CPU time, which "
+                        "lets more runs than cores share a machine without each getting less training")
     p.add_argument("--out-dir", default="runs/learning_maddpg",
                    help="folder of the runs' tables, curves and logs and of the summary (default runs/learning_maddpg)")
     p.add_argument("--resume", action="store_true",

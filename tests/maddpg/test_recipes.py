@@ -79,6 +79,14 @@ def test_ego_gated_recipe_is_the_ego_greedy_recipe_plus_its_five_options():
         assert getattr(gated, table) == getattr(greedy, table), table
 
 
+def test_population_recipe_is_the_gated_recipe_plus_its_population():
+    gated = load_recipe(RECIPES / "maddpg_rper_forget_ego_gated.toml")
+    population = load_recipe(RECIPES / "maddpg_rper_forget_ego_population.toml")
+    assert population.train == gated.train.replace(gate_population=4, gate_sigma=3e-4)
+    for table in ("network", "maddpg", "exploration", "replay", "logger", "eval"):
+        assert getattr(population, table) == getattr(gated, table), table
+
+
 def test_every_maddpg_recipe_file_loads():
     files = sorted(RECIPES.glob("maddpg*.toml"))
     assert len(files) >= 5
