@@ -43,13 +43,13 @@ _SOURCE = Path(__file__).with_name("native_order.c")
 _P, _I64, _F32, _F64, _INT = ctypes.c_void_p, ctypes.c_int64, ctypes.c_float, ctypes.c_double, ctypes.c_int
 _SIGNATURES = {
     "rtd_replace": ([_I64, _P, _P, _P, _I64, _P, _P, _P, _P, _P, _P, _I64, _F32, _P, _P, _P], _I64),
-    "rtd_update": ([_I64, _P, _P, _P, _I64, _P, _P, _P, _P, _P, _P, _P, _P, _I64, _F32, _P, _P, _P, _F32, _INT, _P,
-                    _P, _P, _P, _P], _F64),
+    "rtd_update": ([_I64, _I64, _P, _P, _P, _I64, _P, _P, _P, _P, _P, _P, _P, _P, _I64, _F32, _P, _P, _P, _F32, _INT,
+                    _P, _P, _P, _P, _P, _P], _F64),
     "rtd_prepare": ([_P, _P, _I64, _F32, _P, _I64, _INT, _P, _P], None),
     "rtd_ranks_to_slots": ([_P, _P, _I64, _P], None),
     "rtd_base": ([_P, _I64, _P, _P, _I64, _F32, _P], None),
     "rtd_blocks": ([_P, _I64, _I64, _P, _P], _F64),
-    "rtd_distribution": ([_P, _P, _I64, _F32, _INT, _P, _P, _P, _P], _F64),
+    "rtd_distribution": ([_P, _P, _P, _I64, _F32, _INT, _P, _P, _P, _P, _P], _F64),
     "rtd_rc_max": ([_P, _P, _I64, _F32], _F32),
     "rtd_draw": ([_P, _I64, _P, _P, _I64, _P, _P, _P], None),
     "rtd_count_and_forget": ([_P, _P, _I64, _P, _I64, _P, _P, _I64, _P, _P, _P, _P], _I64),
@@ -267,6 +267,9 @@ class OrderEngine:
         self.p = torch.zeros((max_blocks + 1) * BLOCK, dtype=f32, device=dev)  # + an all-zero block
         self.block_sum = torch.zeros(max_blocks, dtype=torch.float64, device=dev)
         self.cum = torch.zeros(max_blocks + 1, dtype=torch.float64, device=dev)
+        # C engine: the composite key of every 64th position of the TD order as of the last
+        # distribution pass (a search index for the next update; checked before it is trusted).
+        self._coarse = torch.zeros(-(-cap // 64) + 1, dtype=torch.int64, device=dev)
         self.n = 0
         self.nb = 0
         self.total = 0.0
@@ -354,12 +357,12 @@ class OrderEngine:
             # The positions of the last draw: right for each slot still there (checked in C).
             hint = self._pos if self._pos_valid == index.numel() else None
             total = self._lib.rtd_update(
-                self.n, _ptr(src.vkey), _ptr(src.slot), _ptr(src.carry), index.numel(), _ptr(index),
+                self.capacity, self.n, _ptr(src.vkey), _ptr(src.slot), _ptr(src.carry), index.numel(), _ptr(index),
                 _ptr(td_priority), _ptr(hint), _ptr(dst.carry.view(torch.int32)), _ptr(self.td_value),
                 _ptr(self.occupied),
                 _ptr(self.rank_r), _ptr(self.count), self.limit, self._rho32, _ptr(dst.vkey), _ptr(dst.slot),
                 _ptr(dst.carry), self._omr32, self._mode, _ptr(self.p), _ptr(self.block_sum), _ptr(self.cum),
-                ctypes.byref(rc_max), ctypes.byref(n),
+                ctypes.byref(rc_max), _ptr(self._coarse), ctypes.byref(n),
             )
             if n.value != self.n:
                 raise RuntimeError("the rank order is inconsistent" if n.value >= -1 else "out of memory")
@@ -480,9 +483,9 @@ class OrderEngine:
         nb = self.nb = -(-n // BLOCK)
         if self._lib is not None:
             rc_max = ctypes.c_float()
-            total = self._lib.rtd_distribution(_ptr(self.td.vkey), _ptr(self.base), n, self._omr32, self._mode,
-                                               _ptr(self.p), _ptr(self.block_sum), _ptr(self.cum),
-                                               ctypes.byref(rc_max))
+            total = self._lib.rtd_distribution(_ptr(self.td.vkey), _ptr(self.td.slot), _ptr(self.base), n, self._omr32,
+                                               self._mode, _ptr(self.p), _ptr(self.block_sum), _ptr(self.cum),
+                                               ctypes.byref(rc_max), _ptr(self._coarse))
             self.rc_max = float(rc_max.value)
             if self._mode != 2:
                 self.total = float(total)
@@ -635,7 +638,7 @@ class OrderEngine:
     def nbytes(self) -> int:
         """Bytes of every tensor held."""
         tensors = (self.td_value, self.reward_value, self.occupied, self.count, self.rank_r, *self.td.tensors(),
-                   *self.reward.tensors(), *self._spare.tensors(), self.p, self.block_sum, self.cum)
+                   *self.reward.tensors(), *self._spare.tensors(), self.p, self.block_sum, self.cum, self._coarse)
         return sum(t.numel() * t.element_size() for t in tensors)
 
     def __getstate__(self) -> dict:

@@ -124,6 +124,8 @@ static int sort_keys(int64_t *key, float *carry, int64_t k) {
 
 typedef struct {
     const int32_t *vkey; /* the TD order being processed */
+    const int32_t *slot;
+    int64_t *coarse;     /* if not NULL: the composite key of every 64th position is written here */
     const float *base;
     float omr;          /* 1 - rho, as a float32 */
     int mode;           /* 1: eta = 1 (P = 1 / rank_C); 0: eta = 0 (P = 1 where rank_C > -inf);
@@ -135,38 +137,49 @@ typedef struct {
     float top;          /* the largest rank_C so far */
 } Dist;
 
-/* Whether any / every position i in [lo, hi) has the vkey of position i - 1. */
-static inline void tie_scan(const int32_t *vkey, int64_t lo, int64_t hi, int *any, int *all) {
-    int some = 0, every = 1;
+/* The positions i in [lo, hi) whose vkey equals that of position i - 1, as bits (bit i - lo of
+ * ties[(i - lo) / 64]); returns how many. hi - lo <= CHUNK. */
+static inline int tie_bits(const int32_t *vkey, int64_t lo, int64_t hi, uint64_t *ties) {
+    memset(ties, 0, CHUNK / 8);
     int64_t i = lo;
 #if defined(__AVX2__)
-    __m256i eq_or = _mm256_setzero_si256(), eq_and = _mm256_set1_epi32(-1);
     for (; i + 8 <= hi; i += 8) {
         __m256i eq = _mm256_cmpeq_epi32(_mm256_loadu_si256((const __m256i *)(vkey + i)),
                                         _mm256_loadu_si256((const __m256i *)(vkey + i - 1)));
-        eq_or = _mm256_or_si256(eq_or, eq);
-        eq_and = _mm256_and_si256(eq_and, eq);
+        uint64_t bits = (uint64_t)(uint32_t)_mm256_movemask_ps(_mm256_castsi256_ps(eq));
+        ties[(i - lo) >> 6] |= bits << ((i - lo) & 63);
     }
-    some = !_mm256_testz_si256(eq_or, eq_or);
-    every = _mm256_movemask_epi8(eq_and) == -1;
 #elif defined(__SSE2__)
-    __m128i eq_or = _mm_setzero_si128(), eq_and = _mm_set1_epi32(-1);
     for (; i + 4 <= hi; i += 4) {
         __m128i eq = _mm_cmpeq_epi32(_mm_loadu_si128((const __m128i *)(vkey + i)),
                                      _mm_loadu_si128((const __m128i *)(vkey + i - 1)));
-        eq_or = _mm_or_si128(eq_or, eq);
-        eq_and = _mm_and_si128(eq_and, eq);
+        uint64_t bits = (uint64_t)(uint32_t)_mm_movemask_ps(_mm_castsi128_ps(eq));
+        ties[(i - lo) >> 6] |= bits << ((i - lo) & 63);
     }
-    some = _mm_movemask_epi8(eq_or) != 0;
-    every = _mm_movemask_epi8(eq_and) == 0xFFFF;
 #endif
-    for (; i < hi; i++) {
-        int eq = vkey[i] == vkey[i - 1];
-        some |= eq;
-        every &= eq;
+    for (; i < hi; i++) ties[(i - lo) >> 6] |= (uint64_t)(vkey[i] == vkey[i - 1]) << ((i - lo) & 63);
+    int count = 0;
+    for (int w = 0; w < CHUNK / 64; w++) {
+#if defined(__GNUC__) || defined(__clang__)
+        count += __builtin_popcountll(ties[w]);
+#else
+        for (uint64_t x = ties[w]; x; x &= x - 1) count++;
+#endif
     }
-    *any |= some;
-    *all &= every;
+    return count;
+}
+
+static inline int lowest_bit(uint64_t x) {
+#if defined(__GNUC__) || defined(__clang__)
+    return __builtin_ctzll(x);
+#else
+    int b = 0;
+    while (!(x & 1)) {
+        x >>= 1;
+        b++;
+    }
+    return b;
+#endif
 }
 
 /* Competition TD ranks of [lo, hi) into t (mixed ranges: a branch-free chain of conditional moves). */
@@ -283,19 +296,32 @@ static inline double cdf_from(const double *block_sum, int64_t nb, int64_t first
 /* The distribution of positions [lo, hi) (lo a multiple of CHUNK, hi - lo <= CHUNK). */
 static void dist_chunk(Dist *d, int64_t lo, int64_t hi) {
     int32_t t[CHUNK];
+    uint64_t ties[CHUNK / 64];
     int64_t m = hi - lo;
     float *q = d->p + lo;
+    if (d->coarse) {
+        for (int64_t j = (lo + 63) & ~(int64_t)63; j < hi; j += 64) d->coarse[j >> 6] = composite(d->vkey[j], d->slot[j]);
+    }
     int first_tie = lo > 0 && d->vkey[lo] == d->vkey[lo - 1]; /* position 0 never ties */
-    int any = first_tie, all = first_tie;
-    if (m > 1) tie_scan(d->vkey, lo + 1, hi, &any, &all);
-    if (!any) { /* rank = position + 1 */
+    int n_ties = first_tie + (m > 1 ? tie_bits(d->vkey, lo + 1, hi, ties) : 0);
+    if (n_ties == 0) { /* rank = position + 1 */
         d->top = rank_c(d->base + lo, NULL, lo + 1, m, d->omr, d->mode, q, d->top);
         d->rank = (int32_t)hi;
     } else {
-        if (all) {
+        if (n_ties == m) {
             for (int64_t i = 0; i < m; i++) t[i] = d->rank; /* one tie group goes on */
-        } else {
+        } else if (n_ties * 8 > m) {
             tied_ranks(d->vkey, lo, hi, &d->rank, t);
+        } else { /* a few ties: position + 1, then each tied position takes its predecessor's rank */
+            for (int64_t i = 0; i < m; i++) t[i] = (int32_t)(lo + i + 1);
+            if (first_tie) t[0] = d->rank;
+            for (int w = 0; w < CHUNK / 64; w++) {
+                for (uint64_t x = ties[w]; x; x &= x - 1) {
+                    int64_t j = 1 + w * 64 + lowest_bit(x); /* bit b stands for position lo + 1 + b */
+                    t[j] = t[j - 1];
+                }
+            }
+            d->rank = t[m - 1];
         }
         d->top = rank_c(d->base + lo, t, 0, m, d->omr, d->mode, q, d->top);
     }
@@ -419,33 +445,115 @@ static inline int64_t next_bit(const uint64_t *bits, int64_t n_words, int64_t fr
     return at < limit ? at : limit;
 }
 
-/* merge, with the items to remove given as set bits (positions of src) instead of keys. */
+/* Copy len items of src from position i to dst at o, eight at a time; the last few as eight
+ * too where both arrays have room (cap entries): what lands past o + len is written again
+ * before it is read. */
+static inline void copy_run(const Order *src, int64_t i, int64_t len, const Order *dst, int64_t o, int64_t cap) {
+    const int32_t *restrict sv = src->vkey + i, *restrict ss = src->slot + i;
+    const float *restrict sc = src->carry + i;
+    int32_t *restrict dv = dst->vkey + o, *restrict ds = dst->slot + o;
+    float *restrict dc = dst->carry + o;
+    int64_t j = 0;
+    for (; j + 8 <= len; j += 8) {
+        memcpy(dv + j, sv + j, 8 * sizeof(int32_t));
+        memcpy(ds + j, ss + j, 8 * sizeof(int32_t));
+        memcpy(dc + j, sc + j, 8 * sizeof(float));
+    }
+    if (j < len) {
+        if (i + j + 8 <= cap && o + j + 8 <= cap) {
+            memcpy(dv + j, sv + j, 8 * sizeof(int32_t));
+            memcpy(ds + j, ss + j, 8 * sizeof(int32_t));
+            memcpy(dc + j, sc + j, 8 * sizeof(float));
+        } else {
+            for (; j < len; j++) {
+                dv[j] = sv[j];
+                ds[j] = ss[j];
+                dc[j] = sc[j];
+            }
+        }
+    }
+}
+
+/* The number of src items (n, ascending) below each of the m ascending keys ins, into at:
+ * eight branch-free binary searches in lockstep, first over coarse (the composite of every 64th
+ * position, as the last distribution pass wrote it), then inside one stretch of 64. A result
+ * that does not bound its key (coarse out of date) is searched again over all of src. */
+static inline int64_t key_at(const Order *src, int64_t i) { return composite(src->vkey[i], src->slot[i]); }
+
+static void lower_bounds(const Order *src, int64_t n, const int64_t *coarse, const int64_t *ins, int64_t m,
+                         int64_t *at) {
+    enum { LANES = 8 };
+    int64_t nc = (n + 63) >> 6;
+    for (int64_t w0 = 0; w0 < m; w0 += LANES) {
+        int lanes = m - w0 < LANES ? (int)(m - w0) : LANES;
+        int64_t c[LANES], b[LANES], x[LANES];
+        for (int l = 0; l < LANES; l++) {
+            c[l] = 0;
+            x[l] = ins[w0 + (l < lanes ? l : 0)];
+        }
+        int64_t len = nc;
+        while (len > 1) { /* c = the number of coarse keys below x */
+            int64_t half = len / 2;
+            for (int l = 0; l < LANES; l++) c[l] += half * (int64_t)(coarse[c[l] + half - 1] < x[l]);
+            len -= half;
+        }
+        for (int l = 0; l < LANES; l++) {
+            c[l] = nc ? c[l] + (int64_t)(coarse[c[l]] < x[l]) : 0;
+            b[l] = c[l] ? ((c[l] - 1) << 6) + 1 : 0; /* the answer lies in [b, b + 63] */
+        }
+        len = 63;
+        while (len > 1) {
+            int64_t half = len / 2;
+            for (int l = 0; l < LANES; l++) {
+                int64_t k = b[l] + half - 1;
+                b[l] += half * (int64_t)(k < n && key_at(src, k) < x[l]);
+            }
+            len -= half;
+        }
+        for (int l = 0; l < lanes; l++) {
+            int64_t a = b[l] + (int64_t)(b[l] < n && key_at(src, b[l]) < x[l]);
+            int ok = a <= n && (a == 0 || key_at(src, a - 1) < x[l]) && (a == n || key_at(src, a) >= x[l]);
+            if (!ok) { /* coarse is out of date: a plain binary search */
+                int64_t lo = 0, hi = n;
+                while (lo < hi) {
+                    int64_t mid = lo + (hi - lo) / 2;
+                    if (key_at(src, mid) < x[l]) lo = mid + 1; else hi = mid;
+                }
+                a = lo;
+            }
+            at[w0 + l] = a;
+        }
+    }
+}
+
+/* merge, with the items to remove given as set bits (positions of src) instead of keys: every
+ * event's position is known up front (the insertions' by lower_bounds), so the merge is runs of
+ * copies. cap: the arrays' size. */
 static inline int64_t merge_at(const Order *src, int64_t n, const uint64_t *gone, const int64_t *ins, const float *ic,
-                               int64_t n_ins, const Order *dst, Dist *d) {
+                               int64_t n_ins, const int64_t *ins_at, const Order *dst, int64_t cap, Dist *d) {
     int64_t n_words = (n + 63) >> 6, i = 0, w = 0, o = 0;
     int64_t r = next_bit(gone, n_words, 0, n);
-    while (r < n || w < n_ins) {
-        int64_t e = w < n_ins ? ins[w] : INT64_MAX;
-        copy_until(src, r, e, &i, dst, &o, 1);
-        if (i == r && r < n) { /* the next item leaves */
-            i++;
-            r = next_bit(gone, n_words, i, n);
-        } else { /* the next new item comes first */
-            dst->vkey[o] = vkey_of(e);
-            dst->slot[o] = slot_of(e);
+    for (;;) {
+        int64_t stop = w < n_ins && ins_at[w] < r ? ins_at[w] : r; /* the next event (n: none) */
+        while (i < stop) { /* pieces, so that the distribution pass follows in the cache */
+            int64_t len = stop - i < 4096 ? stop - i : 4096;
+            copy_run(src, i, len, dst, o, cap);
+            i += len;
+            o += len;
+            if (d) dist_upto(d, o);
+        }
+        if (w < n_ins && ins_at[w] <= r) { /* a new item goes before src[i] */
+            dst->vkey[o] = vkey_of(ins[w]);
+            dst->slot[o] = slot_of(ins[w]);
             dst->carry[o] = ic[w];
             o++;
             w++;
+        } else if (r < n) { /* src[i] leaves */
+            i++;
+            r = next_bit(gone, n_words, i, n);
+        } else {
+            break;
         }
-        if (d) dist_upto(d, o);
-    }
-    while (i < n) {
-        int64_t m = n - i < 4096 ? n - i : 4096;
-        memcpy(dst->vkey + o, src->vkey + i, (size_t)m * sizeof(int32_t));
-        memcpy(dst->slot + o, src->slot + i, (size_t)m * sizeof(int32_t));
-        memcpy(dst->carry + o, src->carry + i, (size_t)m * sizeof(float));
-        o += m;
-        i += m;
         if (d) dist_upto(d, o);
     }
     return o;
@@ -517,13 +625,14 @@ static int64_t last_unique(const int64_t *index, const float *value, int64_t m, 
  * stored): the removals as a bitmap of positions, then merge_at. */
 static int64_t replace_at(const Order *src, int64_t n, int64_t k, const int64_t *slots, const float *new_values,
                           const int64_t *pos, float *values, const int32_t *rank_r, const int32_t *count,
-                          int64_t limit, float rho, const Order *dst, Dist *d) {
+                          int64_t limit, float rho, const Order *dst, int64_t cap, const int64_t *coarse, Dist *d) {
     int64_t n_words = (n + 63) >> 6;
     uint64_t *gone = calloc((size_t)(n_words > 0 ? n_words : 1), sizeof *gone);
     int64_t *ins = malloc((size_t)(k > 0 ? k : 1) * sizeof *ins);
+    int64_t *ins_at = malloc((size_t)(k > 0 ? k : 1) * sizeof *ins_at);
     float *ic = malloc((size_t)(k > 0 ? k : 1) * sizeof *ic);
     int64_t out = -2;
-    if (!gone || !ins || !ic) goto done;
+    if (!gone || !ins || !ins_at || !ic) goto done;
     for (int64_t j = 0; j < k; j++) {
         int64_t s = slots[j];
         gone[pos[j] >> 6] |= 1ULL << (pos[j] & 63);
@@ -532,10 +641,12 @@ static int64_t replace_at(const Order *src, int64_t n, int64_t k, const int64_t 
         values[s] = new_values[j];
     }
     if (sort_keys(ins, ic, k)) goto done;
-    out = merge_at(src, n, gone, ins, ic, k, dst, d);
+    lower_bounds(src, n, coarse, ins, k, ins_at);
+    out = merge_at(src, n, gone, ins, ic, k, ins_at, dst, cap, d);
 done:
     free(gone);
     free(ins);
+    free(ins_at);
     free(ic);
     return out;
 }
@@ -543,14 +654,16 @@ done:
 /* New TD priorities value[j] of the stored items index[j] (m entries; the last one of a repeated
  * slot wins): rtd_replace of the TD order (carry = base) and rtd_distribution of the result in
  * one pass, each chunk of the merged order processed while it is in the cache. mark: int32
- * scratch of one entry per slot. hint (may be NULL): m guessed positions (those of a draw whose
- * slots these are); when each kept one holds its slot, the removals need no search or sort.
+ * scratch of one entry per slot (cap slots, the size of every array). hint (may be NULL): m
+ * guessed positions (those of a draw whose slots these are); when each kept one holds its slot,
+ * the removals need no search or sort. coarse: every 64th composite key of the order, read (for
+ * the insertions' places; checked) and rewritten for the new order.
  * Returns the total mass (modes 0, 1); *n_out: the new length (< 0: as rtd_replace). */
-double rtd_update(int64_t n, int32_t *vkey, int32_t *slot, float *base, int64_t m, const int64_t *index,
+double rtd_update(int64_t cap, int64_t n, int32_t *vkey, int32_t *slot, float *base, int64_t m, const int64_t *index,
                   const float *value, const int64_t *hint, int32_t *mark, float *values, const uint8_t *occupied,
                   const int32_t *rank_r, const int32_t *count, int64_t limit, float rho, int32_t *dst_vkey,
                   int32_t *dst_slot, float *dst_base, float omr, int mode, float *p, double *block_sum, double *cum,
-                  float *rc_max, int64_t *n_out) {
+                  float *rc_max, int64_t *coarse, int64_t *n_out) {
     int64_t *slots = malloc((size_t)(m > 0 ? m : 1) * sizeof *slots);
     int64_t *pos = malloc((size_t)(m > 0 ? m : 1) * sizeof *pos);
     float *new_values = malloc((size_t)(m > 0 ? m : 1) * sizeof *new_values);
@@ -577,8 +690,9 @@ double rtd_update(int64_t n, int32_t *vkey, int32_t *slot, float *base, int64_t 
         }
     }
     Order src = {vkey, slot, base}, dst = {dst_vkey, dst_slot, dst_base};
-    Dist d = {dst_vkey, dst_base, omr, mode, p, block_sum, 0, 0, -INFINITY};
-    int64_t out = known ? replace_at(&src, n, k, slots, new_values, pos, values, rank_r, count, limit, rho, &dst, &d)
+    Dist d = {dst_vkey, dst_slot, coarse, dst_base, omr, mode, p, block_sum, 0, 0, -INFINITY};
+    int64_t out = known ? replace_at(&src, n, k, slots, new_values, pos, values, rank_r, count, limit, rho, &dst, cap,
+                                     coarse, &d)
                         : replace(&src, n, k, slots, new_values, values, occupied, rank_r, count, limit, rho, &dst, &d);
     free(slots);
     free(pos);
@@ -614,9 +728,9 @@ void rtd_prepare(const int64_t *index, const float *priority, int64_t m, float e
 /* The distribution of the n items of the TD order: p (P_C, or rank_C in mode 2), zeros up to the
  * end of the sentinel block, the block sums and CDF (modes 0, 1). *rc_max: the largest rank_C
  * (-inf if none). Returns the total mass (modes 0, 1). */
-double rtd_distribution(const int32_t *vkey, const float *base, int64_t n, float omr, int mode, float *p,
-                        double *block_sum, double *cum, float *rc_max) {
-    Dist d = {vkey, base, omr, mode, p, block_sum, 0, 0, -INFINITY};
+double rtd_distribution(const int32_t *vkey, const int32_t *slot, const float *base, int64_t n, float omr, int mode,
+                        float *p, double *block_sum, double *cum, float *rc_max, int64_t *coarse) {
+    Dist d = {vkey, slot, coarse, base, omr, mode, p, block_sum, 0, 0, -INFINITY};
     return dist_finish(&d, n, cum, rc_max);
 }
 
