@@ -281,3 +281,30 @@ def test_falls_back_to_torch_with_one_warning_when_the_build_fails(tmp_path):
     env.pop("UAVSWARM_NATIVE", None)
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0 and done.stdout.strip().splitlines()[-1] == "ok", done.stderr[-2000:]
+
+
+@needs_kernel
+def test_fast_update_path_survives_a_stale_search_index():
+    """The C update of the batch just drawn trusts neither the draw's positions nor its search
+    index without checking: after the order's tail changed behind its back, both engines still
+    hold the same bits (and the exact ranks)."""
+    n = 500
+    engines = [OrderEngine(n, rho=0.4, eta=1.0, limit=10**6, native=native) for native in (True, False)]
+    g = torch.Generator().manual_seed(3)
+    td = torch.rand(n, generator=g) + 1.0
+    td[-100:] = torch.rand(100, generator=g) * 1e-3  # the 100 smallest: the order's tail
+    for e in engines:
+        e.write(torch.arange(n), torch.randn(n, generator=torch.Generator().manual_seed(4)), td)
+        e.distribution()
+    u = torch.rand(64, dtype=torch.float64, generator=g) * engines[0].total * 0.5  # the head's items
+    draws = [e.draw(u) for e in engines]
+    tail, tail_td = torch.arange(n - 100, n), torch.rand(100, generator=g) * 1e-3
+    for e in engines:  # the tail moves without a distribution pass: the search index is stale there
+        e.update_td(tail, tail_td, distribution=False)
+    new = torch.rand(64, generator=g) * 1e-3  # the drawn items go to the tail
+    for e, (_, slot) in zip(engines, draws):
+        e.update_td(slot, new)
+    _assert_same_state(*engines, "after the stale index")
+    occupied = engines[0].occupied
+    ranks = engines[0].td_ranks_by_slot(n)[occupied].tolist()
+    assert ranks == rankdata(-engines[0].td_value[occupied].numpy(), method="min").tolist()
