@@ -75,7 +75,8 @@ def make_logger(recipe: MetaRecipeConfig, output_dir: str | Path):
 
     ``csv`` writes ``<output_dir>/scalars/<name>.csv`` (one file per metric, e.g.
     ``scalars/meta/W_0.csv``); ``wandb`` is imported only when chosen and runs offline unless
-    ``logger.wandb_mode = "online"``.
+    ``logger.wandb_mode = "online"``, one W&B run per call
+    (:func:`uavswarm.maddpg.trainer.make_wandb_logger`).
 
     Args:
         recipe: the meta recipe (its ``[logger]`` table).
@@ -89,14 +90,10 @@ def make_logger(recipe: MetaRecipeConfig, output_dir: str | Path):
         from torchrl.record.loggers import CSVLogger
 
         return CSVLogger(exp_name=output_dir.name, log_dir=str(output_dir.parent))
-    from torchrl.record.loggers import WandbLogger
+    from uavswarm.maddpg.trainer import make_wandb_logger  # one W&B run per logger, the recipe as config
 
-    return WandbLogger(
-        exp_name=cfg.exp_name or output_dir.name,
-        save_dir=str(output_dir),
-        project=cfg.wandb_project,
-        offline=cfg.wandb_mode == "offline",
-    )
+    return make_wandb_logger(cfg.exp_name or output_dir.name, output_dir, project=cfg.wandb_project,
+                             online=cfg.wandb_mode == "online", config=recipe.to_dict())
 
 
 def make_task_env(scenario: ScenarioConfig | str, num_envs: int, seed: int, device: torch.device | str) -> EnvBase:
