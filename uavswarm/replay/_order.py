@@ -358,7 +358,7 @@ class OrderEngine:
             hint = self._pos if self._pos_valid == index.numel() else None
             total = self._lib.rtd_update(
                 self.capacity, self.n, _ptr(src.vkey), _ptr(src.slot), _ptr(src.carry), index.numel(), _ptr(index),
-                _ptr(td_priority), _ptr(hint), _ptr(dst.carry.view(torch.int32)), _ptr(self.td_value),
+                _ptr(td_priority), _ptr(hint), _ptr(dst.carry), _ptr(self.td_value),  # dst.carry: the int32 scratch
                 _ptr(self.occupied),
                 _ptr(self.rank_r), _ptr(self.count), self.limit, self._rho32, _ptr(dst.vkey), _ptr(dst.slot),
                 _ptr(dst.carry), self._omr32, self._mode, _ptr(self.p), _ptr(self.block_sum), _ptr(self.cum),

@@ -633,6 +633,11 @@ static int64_t replace_at(const Order *src, int64_t n, int64_t k, const int64_t 
     float *ic = malloc((size_t)(k > 0 ? k : 1) * sizeof *ic);
     int64_t out = -2;
     if (!gone || !ins || !ins_at || !ic) goto done;
+    for (int64_t j = 0; j < k; j++) { /* the per-slot reads below are scattered: start them all first */
+        PREFETCH(values + slots[j]);
+        PREFETCH(rank_r + slots[j]);
+        PREFETCH(count + slots[j]);
+    }
     for (int64_t j = 0; j < k; j++) {
         int64_t s = slots[j];
         gone[pos[j] >> 6] |= 1ULL << (pos[j] & 63);
