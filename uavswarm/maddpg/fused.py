@@ -4,7 +4,7 @@
 ``DDPGLoss`` per group, its keys, ``td_error`` and ``priority_weight``). Computed through
 those modules, one update of two groups with twin critics runs ~30 TensorDict-module calls,
 each swapping parameters in and out with ``to_module`` and copying tensordicts around tiny
-tensors; the arithmetic is a third of the time. :class:`FusedMADDPGLoss` computes the same
+tensors, and the arithmetic is a small part of the time (``docs/maddpg.md``, "Throughput"). :class:`FusedMADDPGLoss` computes the same
 losses from the same parameters — read straight from the loss modules' parameter
 tensordicts (or from functional ``ξ'`` passed by the meta-trainer) — with one batched
 matrix product per layer (:meth:`BatchedMultiAgentMLP.forward_with`) and no tensordict in

@@ -34,7 +34,7 @@ group, keyed by nested keys (``(group, "state_action_value")``, ``(group, "rewar
 :class:`MADDPGLoss` sums the groups' losses on one joint minibatch and writes the root
 ``"td_error"`` (one priority per transition) for ``update_tensordict_priority``. It computes
 them through :class:`~uavswarm.maddpg.fused.FusedMADDPGLoss` — the same losses, from the
-same parameters, in plain tensor code (about 3× faster at this package's sizes) — and through
+same parameters, in plain tensor code (about twice as fast at this package's sizes) — and through
 the ``DDPGLoss`` methods below with ``fused=False`` or for networks the fused path does not
 know; the tests hold the two to each other.
 """
