@@ -426,28 +426,27 @@ class OrderEngine:
         ins, by_key = composite_keys(new_values, slots).sort()
         values.index_copy_(0, slots, new_values)
         src = order.composite(n)
-        src_carry = order.carry[:n] if td else None
+        src_carry = order.carry[:n].clone() if td else None  # the merge writes order.carry in place
         if rm.numel():
             at = torch.searchsorted(src, rm)
             if int(at.max()) >= n or not torch.equal(src.index_select(0, at), rm):
                 raise RuntimeError("the rank order is inconsistent")
             keep = torch.ones(n, dtype=torch.bool, device=self.device)
             keep.index_fill_(0, at, False)
-            src = src[keep]
-            src_carry = src_carry[keep] if td else None
+            src = torch.masked_select(src, keep)
+            src_carry = torch.masked_select(src_carry, keep) if td else None
         m, k = src.numel(), ins.numel()
         dest = torch.searchsorted(src, ins).add_(torch.arange(k, device=self.device))
-        is_new = torch.zeros(m + k, dtype=torch.bool, device=self.device)
-        is_new.index_fill_(0, dest, True)
+        kept = torch.ones(m + k, dtype=torch.bool, device=self.device)
+        kept.index_fill_(0, dest, False)
         merged = torch.empty(m + k, dtype=torch.int64, device=self.device)
         merged.index_copy_(0, dest, ins)
-        merged.masked_scatter_(~is_new, src)
+        merged.masked_scatter_(kept, src)
         order.set_composite(merged)
         if td:
-            merged_carry = torch.empty(m + k, dtype=torch.float32, device=self.device)
+            merged_carry = order.carry[: m + k]
+            merged_carry.masked_scatter_(kept, src_carry)
             merged_carry.index_copy_(0, dest, self._base_of(slots.index_select(0, by_key)))
-            merged_carry.masked_scatter_(~is_new, src_carry)
-            order.carry[: m + k] = merged_carry
         return m + k
 
     def _base_of(self, slots: torch.Tensor) -> torch.Tensor:
