@@ -223,8 +223,9 @@ def main(argv: list[str] | None = None) -> dict[int, dict[str, float]]:
     parser.add_argument("--capacity", type=int, nargs="+", default=[100_000, 1_000_000],
                         help="buffer size(s) N, one comparison each (default 100000 1000000)")
     parser.add_argument("--batch", type=int, default=1024, help="batch size per cycle (default 1024)")
-    parser.add_argument("--cycles", type=int, default=100, help="cycles per timing run (default 100)")
-    parser.add_argument("--repeats", type=int, default=7, help="interleaved timing runs; median reported (default 7)")
+    parser.add_argument("--cycles", type=int, default=50, help="cycles per timing run (default 50)")
+    parser.add_argument("--repeats", type=int, default=15,
+                        help="interleaved timing runs; median reported (default 15)")
     parser.add_argument(
         "--refresh-every", type=int, nargs="*", default=[32],
         help="staleness bound(s) k of the bounded-staleness contender(s), one contender per value (default 32)",

@@ -244,8 +244,8 @@ class RewardTDPrioritizedSampler(Sampler):
             return engine.n
         return int((engine.occupied & (engine.count <= engine.limit)).sum())
 
-    @torch.no_grad()
     def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        # No autograd context: nothing here requires grad (the rewards and TD errors are detached).
         self._flush(storage)
         engine = self._engine
         if engine.n == 0:
@@ -282,7 +282,6 @@ class RewardTDPrioritizedSampler(Sampler):
             self._rc_max_stale = True
         return index, info
 
-    @torch.no_grad()
     def update_priority(
         self,
         index: int | torch.Tensor,
@@ -553,7 +552,7 @@ class RewardTDPrioritizedSampler(Sampler):
 
     def _read_rewards(self, storage: Storage, slots: torch.Tensor) -> torch.Tensor:
         data = storage.get(slots.to(_storage_device(storage)))
-        per_key = [_stored_rewards(data, key, slots.numel()).to(self.device) for key in self.reward_keys]
+        per_key = [_stored_rewards(data, key, slots.numel()).detach().to(self.device) for key in self.reward_keys]
         reward = torch.stack(per_key).mean(0)
         if not bool(torch.isfinite(reward).all()):
             raise ValueError(f"stored rewards under {self.reward_keys} contain NaN or inf")
