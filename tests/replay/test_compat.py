@@ -290,12 +290,20 @@ def test_in_a_replay_buffer_ensemble():
 
 
 def test_ray_replay_buffer_takes_the_sampler():
-    """RayReplayBuffer runs the buffer in a Ray actor: the sampler (plain tensors, picklable) goes with it."""
+    """RayReplayBuffer runs the buffer in a Ray actor, built there from constructors: our sampler
+    draws there like anywhere else (its state is plain tensors)."""
     pytest.importorskip("ray", reason="ray is not installed here")
+    from functools import partial
+
     from torchrl.data import RayReplayBuffer
 
-    rb = RayReplayBuffer(storage=LazyTensorStorage, storage_kwargs={"max_size": 10},
-                         sampler=RewardTDPrioritizedSampler, sampler_kwargs={"max_capacity": 10, "reward_key": REWARD},
-                         batch_size=4)
-    rb.extend(_transitions(10))
-    assert rb.sample().shape == (4,)
+    rb = RayReplayBuffer(storage=partial(LazyTensorStorage, 10),
+                         sampler=partial(RewardTDPrioritizedSampler, 10, reward_key=REWARD), batch_size=4,
+                         remote_config={"num_cpus": 0})
+    try:
+        rb.extend(_transitions(10))
+        batch, info = rb.sample(return_info=True)
+        assert batch.shape == (4,)
+        rb.update_priority(info["index"], torch.rand(4))
+    finally:
+        rb.shutdown()
