@@ -6,6 +6,7 @@ import torch
 from scipy.stats import chisquare
 
 from uavswarm.replay import RewardTDPrioritizedSampler
+from uavswarm.replay._order import native_available
 
 
 @pytest.mark.parametrize("rho,eta", [(0.4, 1.0), (0.0, 1.0), (1.0, 1.0), (0.7, 0.5), (0.4, 2.0), (0.25, 0.0)])
@@ -21,12 +22,19 @@ def test_probabilities_equal_eq25(rho, eta, rng, eq25, buffer_factory):
     np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-12)
 
 
-def test_empirical_frequencies_match_eq25_chi_square(rng, eq25, buffer_factory):
-    """200k seeded draws through ReplayBuffer.sample are distributed as eq. 25 (chi-square)."""
+@pytest.mark.parametrize("engine", ["C", "PyTorch"])
+def test_empirical_frequencies_match_eq25_chi_square(engine, rng, eq25, buffer_factory, monkeypatch):
+    """200k seeded draws through ReplayBuffer.sample are distributed as eq. 25 (chi-square), with
+    the C engine and with the PyTorch one (UAVSWARM_NATIVE=0)."""
+    if engine == "PyTorch":
+        monkeypatch.setenv("UAVSWARM_NATIVE", "0")
+    elif not native_available():
+        pytest.skip("the C engine is not built here")
     n = 40
     reward = rng.normal(size=n)
     td_abs = rng.exponential(size=n)
     rb, sampler = buffer_factory(reward, td_abs, psi=np.inf, batch_size=1000, seed=3)
+    assert sampler.native == (engine == "C")
     counts = np.zeros(n)
     for _ in range(200):
         _, info = rb.sample(return_info=True)

@@ -64,8 +64,8 @@ def _stale_reference(rb, sampler, reward, td_at_refresh, eq25, psi):
 
 def test_stale_draws_are_eq25_of_the_refresh_with_exact_forgetting(rng, eq25, buffer_factory):
     """Between refreshes, batches are i.i.d. from eq. 25 of the priorities at the last refresh,
-    restricted to the items not yet past ψ *now* (items forgotten since the refresh are
-    rejected and redrawn): a chi-square over 40 batches against the per-batch reference."""
+    restricted to the items not yet past ψ *now* (items forgotten since the refresh have mass 0
+    at once): a chi-square over 40 batches against the per-batch reference."""
     n, batch, psi = 120, 64, 30
     reward, td_abs = rng.normal(size=n).round(1), rng.exponential(size=n)
     rb, sampler = buffer_factory(reward, td_abs, refresh_every=10_000, psi=psi, batch_size=batch, beta=0.5)
@@ -87,7 +87,7 @@ def test_stale_draws_are_eq25_of_the_refresh_with_exact_forgetting(rng, eq25, bu
         # TD updates arrive but must not change the draws before the next refresh.
         rb.update_priority(info["index"], torch.rand(batch))
         forgotten_since_refresh = int((sampler.ranks()["count"] > psi).sum())
-    assert forgotten_since_refresh > 10  # rejection really was exercised
+    assert forgotten_since_refresh > 10  # forgetting between refreshes really was exercised
     keep = expected > 0
     assert observed[~keep].sum() == 0
     chi2 = ((observed[keep] - expected[keep]) ** 2 / expected[keep]).sum()
@@ -97,7 +97,7 @@ def test_stale_draws_are_eq25_of_the_refresh_with_exact_forgetting(rng, eq25, bu
 
 @pytest.mark.parametrize("rule", ["reset", "raise"])
 def test_all_forgotten_rule_is_exact_in_stale_mode(rule, rng, buffer_factory):
-    """psi=0: every drawn item is forgotten at once (heavy rejection, then the exact rebuild);
+    """psi=0: every drawn item is forgotten at once, between refreshes;
     once none is left, 'reset' starts a new round and 'raise' raises, never a forgotten item."""
     n = 12
     rb, sampler = buffer_factory(rng.normal(size=n), rng.exponential(size=n), refresh_every=50, psi=0,
@@ -123,7 +123,7 @@ def test_all_forgotten_rule_is_exact_in_stale_mode(rule, rng, buffer_factory):
     assert raised == (rule == "raise")
 
 
-def test_stale_checkpoint_restores_the_rejection_state(rng, buffer_factory):
+def test_stale_checkpoint_restores_the_same_draws(rng, buffer_factory):
     """A checkpoint taken between refreshes, with items forgotten since the refresh, continues
     with exactly the same draws and weights."""
     n = 40
