@@ -9,8 +9,10 @@ candidates that do not depend on the critic: the incumbent with Gaussian noise o
 parameters (``train.gate_sigma`` per parameter). All of them, the incumbent itself and the
 gradient candidate are played in one batched :class:`~uavswarm.envs.SwarmEnv` on the same
 fresh seed, ``eval_battles`` battles each; a perturbed candidate that beats both the
-incumbent and the gradient candidate on those battles becomes the incumbent, so the gate
-climbs on the success rate itself, a (1 + λ) evolution strategy beside the gradient.
+incumbent and the gradient candidate on those battles becomes the incumbent, so the gate can
+select on the success rate itself, a (1 + λ) evolution strategy beside the gradient (measured
+on test-2 over five seeds it did not raise the success rate: ``docs/maddpg.md``, "A population
+in the gate").
 
 This module holds the pieces: :func:`perturb_actor_state`, :class:`PopulationPolicy` and
 :func:`evaluate_population`.
