@@ -8,10 +8,9 @@ import json
 import numpy as np
 import pytest
 import torch
-from torchrl.envs import EnvBase
 from torchrl.envs.utils import check_env_specs
 
-from tests.envs.env_helpers import random_policy
+from tests.envs.env_helpers import env_and_torchrl_merge_twin, random_policy
 from uavswarm.config import ConfigError
 from uavswarm.envs import SwarmEnv, SwarmParallelEnv, record_episode
 from uavswarm.envs.render import event_log_path
@@ -51,12 +50,7 @@ def test_the_record_changes_nothing_of_the_battle_and_explains_it():
 def test_partial_resets_keep_the_other_battles_events():
     """Through step_and_maybe_reset the events equal TorchRL's own row-by-row merge, the env's
     skip of that merge included; reset battles report nothing."""
-    env = SwarmEnv("random", num_envs=64, seed=7, record_events=True)
-    ref = SwarmEnv("random", num_envs=64, seed=7, record_events=True)
-    ref._reset_proc_data = lambda td, td_reset: EnvBase._reset_proc_data(ref, td, td_reset)
-    skipped = []
-    extra_keys = env._extra_keys
-    env._extra_keys = lambda *a: skipped.append(extra_keys(*a)) or skipped[-1]
+    env, ref, skipped = env_and_torchrl_merge_twin(scenario="random", num_envs=64, seed=7, record_events=True)
     td, td_ref = env.reset(), ref.reset()
     partial = 0
     for i in range(320):

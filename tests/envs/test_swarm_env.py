@@ -12,7 +12,7 @@ from uavswarm.config import ConfigError
 from uavswarm.envs import EPISODE_KEYS, SwarmEnv
 from uavswarm.scenario import OBS_DIM, SCENARIO_NAMES, STATE_DIM, scenario_config
 
-from tests.envs.env_helpers import random_policy
+from tests.envs.env_helpers import env_and_torchrl_merge_twin, random_policy
 
 
 @pytest.mark.parametrize("name", SCENARIO_NAMES)
@@ -141,14 +141,8 @@ def test_auto_reset_merge_equals_torchrl_merge(tamper):
     is its unmodified last output) and when the input was changed in place or replaced, where it
     must fall back to it. Breaking the skip (e.g. not zeroing the actions of reset rows, or not
     checking identity) fails here."""
-    from torchrl.envs import EnvBase
-
-    env = SwarmEnv("random", num_envs=64, seed=7)  # a seed whose battles end at varied steps
-    ref = SwarmEnv("random", num_envs=64, seed=7)
-    ref._reset_proc_data = lambda td, td_reset: EnvBase._reset_proc_data(ref, td, td_reset)
-    skipped = []
-    extra_keys = env._extra_keys
-    env._extra_keys = lambda *a: skipped.append(extra_keys(*a)) or skipped[-1]
+    # a seed whose battles end at varied steps
+    env, ref, skipped = env_and_torchrl_merge_twin(scenario="random", num_envs=64, seed=7)
     td, td_ref = env.reset(), ref.reset()
     partial = 0
     for i in range(320):
