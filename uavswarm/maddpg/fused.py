@@ -204,8 +204,7 @@ def _split_pair(fn, x: torch.Tensor, y: torch.Tensor, together: bool):
     """``(fn(x), fn(y))``, computed as one call on the two stacked along the batch when ``together``."""
     if not together:
         return fn(x), fn(y)
-    both = fn(torch.cat((x, y)))
-    return (None, None) if both is None else both.split((x.shape[0], y.shape[0]))
+    return fn(torch.cat((x, y))).split((x.shape[0], y.shape[0]))
 
 
 class FusedMADDPGLoss:
@@ -312,13 +311,15 @@ class FusedMADDPGLoss:
         next_state = batch["next_state"]
         actions = [batch[g]["action"].detach() for g in groups]
 
-        # parameter-free inputs: the actors' on o and o', the critics' on s and s'
+        # parameter-free inputs: the actors' on o and o', the critics' on s and s' (one call for both)
         actor_inputs, next_inputs, features, next_features = {}, {}, {}, {}
+        states = torch.cat((state, next_state))
         for g in groups:
-            actor, joint = self.actors[g], self.critics[g].joint
+            actor = self.actors[g]
             obs, next_obs = batch[g]["obs"].detach(), batch[g]["next_obs"]
             actor_inputs[g], next_inputs[g] = _split_pair(actor.inputs, obs, next_obs, actor.row_wise_pre)
-            features[g], next_features[g] = _split_pair(joint.state_features, state, next_state, True)
+            both = self.critics[g].joint.state_features(states)
+            features[g], next_features[g] = (None, None) if both is None else both.split(state.shape[0])
 
         with torch.no_grad():
             # every group's target action μ'_g(o'_g), with TD3's smoothing noise when set

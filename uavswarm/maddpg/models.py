@@ -167,25 +167,17 @@ class BatchedMultiAgentMLP(MultiAgentMLP):
                 leading dimension (none with ``share_params``); ``n`` may differ from
                 ``self.n_agents``, e.g. for the stacked layers of several critics of one shape.
         """
-        lead = x.shape[:-2]
-        if self.share_params:
-            h, it = x, iter(layers)
-            for step in self._steps:
-                if isinstance(step, str):
-                    w, b = next(it)
-                    h = nn.functional.linear(h, w, b)
-                else:
-                    h = step(h)
-            return h
-        h = x.reshape(math.prod(lead), *x.shape[-2:]).transpose(0, 1)  # (n, B, in): the agents as the bmm batch
+        if self.share_params:  # one network for every agent: plain Linear layers
+            h, linear = x, nn.functional.linear
+        else:  # (n, B, in): the agents as the batch of the matrix products
+            h = x.reshape(math.prod(x.shape[:-2]), *x.shape[-2:]).transpose(0, 1)
+            linear = lambda h, w, b: torch.baddbmm(b.unsqueeze(-2), h, w.transpose(-1, -2))  # noqa: E731
         it = iter(layers)
         for step in self._steps:
-            if isinstance(step, str):
-                w, b = next(it)
-                h = torch.baddbmm(b.unsqueeze(-2), h, w.transpose(-1, -2))
-            else:
-                h = step(h)
-        return h.transpose(0, 1).reshape(*lead, x.shape[-2], h.shape[-1])
+            h = linear(h, *next(it)) if isinstance(step, str) else step(h)
+        if self.share_params:
+            return h
+        return h.transpose(0, 1).reshape(*x.shape[:-2], x.shape[-2], h.shape[-1])
 
     def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
         if not self.batched:
