@@ -58,3 +58,73 @@ def test_noise_scale_anneals_and_deterministic_mode_is_noise_free():
         b = learner.policy(td.clone())
     for g in GROUPS:
         torch.testing.assert_close(a[g, "action"], b[g, "action"])
+
+
+def _joint_policy_pair(recipe_name="maddpg_rper_forget_ego_gated.toml"):
+    """A learner of a recipe on a 6-battle SwarmEnv, its JointPolicy and the module-by-module twin."""
+    from pathlib import Path
+
+    from tensordict.nn import TensorDictSequential
+
+    from uavswarm.envs import SwarmEnv
+    from uavswarm.maddpg.config import load_recipe
+
+    recipe = load_recipe(Path(__file__).resolve().parents[2] / "recipes" / recipe_name)
+    env = TransformedEnv(SwarmEnv("train-1", num_envs=6, seed=3, max_steps=12), InitTracker())
+    torch.manual_seed(0)
+    learner = MADDPGLearner.from_env(env, maddpg=recipe.maddpg, network=recipe.network, exploration=recipe.exploration)
+    return env, learner, TensorDictSequential(*learner.exploration_policy.module)
+
+
+def test_joint_policy_is_bitwise_the_module_sequence_through_battle_resets():
+    """The fused forward of the collector's policy (ego inputs, OU noise with its process keys,
+    greedy battles, target flips) gives exactly the outputs and random draws of its modules run
+    one by one, over 30 steps with battles ending and restarting; noise-free mode too."""
+    env, learner, slow = _joint_policy_pair()
+    fast = learner.exploration_policy
+    assert type(fast).__name__ == "JointPolicy" and fast.fast and learner.policy.fast
+    td = env.reset()
+    with torch.no_grad():
+        for step in range(30):
+            torch.manual_seed(step)
+            a = fast(td.clone())
+            torch.manual_seed(step)
+            b = slow(td.clone())
+            assert set(a.keys(True, True)) == set(b.keys(True, True))
+            for key in b.keys(True, True):
+                assert torch.equal(a[key], b[key]), (step, key)
+            td = env.step_and_maybe_reset(a)[1]
+        assert env.base_env.battle_state.step.min() < 12  # battles restarted on the way
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            a, b = fast(td.clone()), slow(td.clone())
+            for key in b.keys(True, True):
+                assert torch.equal(a[key], b[key]), key
+            assert "_ou_prev_noise_detect" not in a.keys() or torch.equal(a["_ou_prev_noise_detect"], td["_ou_prev_noise_detect"])
+
+
+def test_joint_policy_sees_parameter_changes_and_falls_back_for_other_modules():
+    """Optimizer steps and load_state_dict reach the kept parameter tensors; a sequence with a
+    module the program does not know runs module by module, with the same result."""
+    from tensordict.nn import TensorDictModule
+
+    from uavswarm.maddpg.exploration import JointPolicy
+
+    env, learner, _ = _joint_policy_pair()
+    policy = learner.policy
+    td = env.reset()
+    with torch.no_grad():
+        before = policy(td.clone())["detect", "action"]
+        for p in learner.actors["detect"].parameters():
+            p.add_(0.05)
+        after = policy(td.clone())["detect", "action"]
+        assert not torch.equal(before, after)
+        learner.actors["detect"].load_state_dict({k: v - 0.05 for k, v in learner.actors["detect"].state_dict().items()})
+        assert torch.allclose(policy(td.clone())["detect", "action"], before, atol=1e-6)
+    learner.to("cpu", dtype=torch.float64).to(torch.float32)  # new parameter tensors: the kept ones are dropped
+    with torch.no_grad():
+        assert torch.allclose(policy(td.clone())["detect", "action"], before, atol=1e-6)
+    scale = TensorDictModule(lambda a: a * 0.5, in_keys=[("detect", "action")], out_keys=[("detect", "action")])
+    mixed = JointPolicy(*learner.actors.values(), scale)
+    assert not mixed.fast
+    with torch.no_grad():
+        assert torch.allclose(mixed(td.clone())["detect", "action"], 0.5 * before, atol=1e-6)

@@ -12,23 +12,30 @@ evaluation under ``set_exploration_type(DETERMINISTIC)`` is noise-free.
 target number on top: with probability ``target_flip·eps`` a UAV's target columns become the
 ``±1`` one-hot of a uniformly random target. ``greedy_envs > 0`` keeps the first rows of the
 collector's batch (a share of the parallel battles) free of both noises, as Ape-X's noise-free
-actors (:func:`greedy_rows`).
+actors (:func:`greedy_rows`). :class:`JointPolicy` runs the joint policy (actors, then these
+noises) in plain tensor code when every module is one of this package's, with the same
+outputs and the same random draws as the module-by-module sequence: the collector's policy
+is called once per env step, and at a few dozen battles per call the modules' tensordict
+bookkeeping costs several times the arithmetic.
 """
 
 from __future__ import annotations
 
 import torch
+import math
+
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict.utils import expand_as_right, expand_right
 from torch import nn
-from torchrl.data import TensorSpec
+from torchrl.data import Bounded, TensorSpec
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
 from uavswarm.maddpg.config import ExplorationConfig
 from uavswarm.maddpg.models import MOTION_DIM
 
-__all__ = ["GroupOUNoise", "TargetChoiceNoise", "build_exploration_policy", "build_noise_modules", "greedy_rows"]
+__all__ = ["GroupOUNoise", "JointPolicy", "TargetChoiceNoise", "build_exploration_policy", "build_noise_modules", "greedy_rows"]
 
 
 def greedy_rows(tensordict: TensorDictBase, fraction: float) -> torch.Tensor | None:
@@ -178,6 +185,185 @@ class TargetChoiceNoise(TensorDictModuleBase):
         return tensordict.set(key, torch.cat((motion, one_hot), dim=-1))
 
 
+class JointPolicy(TensorDictSequential):
+    """A ``TensorDictSequential`` of group actors and exploration steps, run as one tensor program.
+
+    Built from the same modules as a ``TensorDictSequential`` (nested sequences are fine) and
+    it *is* one: keys, specs, ``state_dict`` and every other use are the sequence's. Its
+    forward computes the same outputs without visiting the modules one by one when every
+    module is a :func:`~uavswarm.maddpg.models.build_actor` actor, a :class:`GroupOUNoise` or
+    a :class:`TargetChoiceNoise`: the actors' batched MLPs straight on their parameters, the
+    egocentric inputs of all groups in one call, the OU step of TorchRL's
+    ``OrnsteinUhlenbeckProcessModule`` (its formula, its process keys, its projection into the
+    action spec) and the target flips, drawing the same random numbers in the same order, so
+    that a seed gives bit-for-bit the rollout of the module-by-module path. Anything else
+    (other modules, ``tensordict_out``, keyword inputs, a missing ``"is_init"``) runs the
+    sequence as usual. The actors' parameter tensors are looked up once and kept (optimiser
+    steps and ``load_state_dict`` change them in place); ``.to()`` drops them.
+
+    Args:
+        *modules: the actors (or a sequence of them), then the exploration steps.
+
+    Examples:
+        >>> from torchrl.data import Bounded
+        >>> from uavswarm.maddpg.models import GroupSpec, build_actor
+        >>> from tensordict import TensorDict
+        >>> actors = {"detect": build_actor("detect", GroupSpec(4, 10, 2))}
+        >>> noises, steps = build_noise_modules({"detect": Bounded(-1, 1, (4, 2))})
+        >>> policy = JointPolicy(*actors.values(), *steps)
+        >>> td = TensorDict({"detect": TensorDict({"observation": torch.zeros(5, 4, 10)}, [5, 4]),
+        ...                  "is_init": torch.ones(5, 1, dtype=torch.bool)}, [5])
+        >>> policy(td)["detect", "action"].shape, policy.fast
+        (torch.Size([5, 4, 2]), True)
+    """
+
+    def __init__(self, *modules) -> None:
+        super().__init__(*modules)
+        self._program = _JointProgram.build(list(_leaves(self)))
+        self._layers = None
+
+    @property
+    def fast(self) -> bool:
+        """Whether the forward runs as one tensor program (else module by module)."""
+        return self._program is not None
+
+    def _apply(self, fn, recurse=True):
+        self._layers = None  # the parameters may move to new tensors
+        return super()._apply(fn, recurse)
+
+    def forward(self, tensordict=None, tensordict_out=None, **kwargs):
+        program = self._program
+        if program is None or tensordict_out is not None or kwargs or not isinstance(tensordict, TensorDictBase):
+            return super().forward(tensordict, tensordict_out, **kwargs)
+        if self._layers is None:
+            self._layers = [actor.slot[0].layer_params() for actor in program.actors.values()]
+        out = program(tensordict, self._layers)
+        return super().forward(tensordict) if out is None else out
+
+
+def _leaves(module):
+    for m in module.module:
+        if isinstance(m, TensorDictSequential):
+            yield from _leaves(m)
+        else:
+            yield m
+
+
+class _JointProgram:
+    """What :class:`JointPolicy` runs: its actors, OU noises and target flips, recognised."""
+
+    def __init__(self, actors: dict, noises: list, flips: list) -> None:
+        self.actors, self.noises, self.flips = actors, noises, flips
+        # the egocentric inputs are row-wise: all groups' observation rows can go through one call
+        self.pre = next(iter(actors.values())).pre
+        self.pre_together = len(actors) > 1 and all(
+            a.row_wise_pre and [type(m) for m in a.pre] == [type(m) for m in self.pre] for a in actors.values()
+        )
+
+    @classmethod
+    def build(cls, modules: list) -> "_JointProgram | None":
+        from uavswarm.maddpg.fused import UnsupportedNetwork, _Actor
+
+        actors, noises, flips = {}, [], []
+        for m in modules:
+            if isinstance(m, GroupOUNoise) and not flips:
+                if m.ou.key not in actors or m.is_init_key != "is_init" or m.ou.x0 != 0.0:
+                    return None
+                spec = m.spec[m.ou.key] if m.safe else None
+                if spec is not None and not isinstance(spec, Bounded):
+                    return None
+                noises.append((m, spec))
+            elif isinstance(m, TargetChoiceNoise):
+                if m.in_keys[0] not in actors:
+                    return None
+                flips.append(m)
+            elif isinstance(m, TensorDictModule) and not noises and not flips:
+                key = tuple(m.out_keys[0]) if len(m.out_keys) == 1 else None
+                if key is None or len(key) != 2 or key[1] != "action" or list(m.in_keys) != [(key[0], "observation")]:
+                    return None
+                try:
+                    actors[key] = _Actor(m)
+                except UnsupportedNetwork:
+                    return None
+            else:
+                return None
+        if not actors:
+            return None
+        return cls(actors, noises, flips)
+
+    def __call__(self, td: TensorDictBase, layers: list):
+        keys = list(self.actors)
+        obs = [td.get((k[0], "observation")) for k in keys]
+        if self.pre_together and len({o.shape[-1] for o in obs}) == 1:
+            x = torch.cat(obs, -2)
+            for layer in self.pre:
+                x = layer(x)
+            inputs = x.split([o.shape[-2] for o in obs], -2)
+        else:
+            inputs = [a.inputs(o) for a, o in zip(self.actors.values(), obs)]
+        actions = {k: a(x, lay) for (k, a), x, lay in zip(self.actors.items(), inputs, layers)}
+        if (self.noises or self.flips) and (exploration_type() == ExplorationType.RANDOM or exploration_type() is None):
+            is_init = td.get("is_init", None)
+            if self.noises and is_init is None:
+                return None  # TorchRL's module warns about it: leave that to it
+            for noise, spec in self.noises:
+                actions[noise.ou.key] = _ou_step(noise, spec, td, actions[noise.ou.key], is_init)
+            for flip in self.flips:
+                actions[flip.in_keys[0]] = _flip_targets(flip, td, actions[flip.in_keys[0]])
+        for key, action in actions.items():
+            td.set(key, action)
+        return td
+
+
+def _ou_step(noise: GroupOUNoise, spec, td: TensorDictBase, action: torch.Tensor, is_init: torch.Tensor) -> torch.Tensor:
+    """``GroupOUNoise(td)`` on ``action`` (writes the process keys into ``td``, returns the noisy action).
+
+    The operations of TorchRL's ``_OrnsteinUhlenbeckProcess.add_sample`` in their order, then
+    the greedy rows and the spec projection of the module's forward hook.
+    """
+    ou = noise.ou
+    batch = action.shape[:-1]  # the group tensordict's batch (*B, n)
+    if is_init.ndim > 1 and is_init.shape[-1] == 1:
+        is_init = is_init.squeeze(-1)
+    is_init = expand_right(is_init, batch) if len(batch) >= is_init.ndim else is_init.sum(
+        tuple(range(len(batch), is_init.ndim)), dtype=torch.bool)
+    if ou.steps_key not in td.keys():
+        prev = torch.zeros(action.shape, device=action.device)
+        steps = torch.zeros(batch, dtype=torch.long, device=action.device)
+    else:
+        prev, steps = td.get(ou.noise_key), td.get(ou.steps_key)
+    prev = torch.masked_fill(prev, expand_right(is_init, prev.shape), 0)
+    steps = torch.masked_fill(steps, expand_right(is_init, steps.shape), 0)
+    prev = prev + ou.x0
+    new = (
+        prev
+        + ou.theta * (ou.mu - prev) * ou.dt
+        + ou.current_sigma(expand_as_right(steps, prev)) * math.sqrt(ou.dt) * torch.randn_like(prev)
+    )
+    td.set(ou.noise_key, new - ou.x0)
+    td.set(ou.steps_key, steps + 1)
+    noisy = action + noise.eps * new
+    rows = greedy_rows(td, noise.greedy_envs)
+    if rows is not None:
+        noisy = torch.where(rows.view(-1, *([1] * (noisy.dim() - 1))), action, noisy)
+    if spec is not None:
+        noisy = torch.clamp(noisy, spec.space.low, spec.space.high)
+    return noisy
+
+
+def _flip_targets(flip: TargetChoiceNoise, td: TensorDictBase, action: torch.Tensor) -> torch.Tensor:
+    """``TargetChoiceNoise(td)`` on ``action``: the same draws, the flipped action returned."""
+    motion, logits = action[..., : flip.n_motion], action[..., flip.n_motion :]
+    k = logits.shape[-1]
+    hit = torch.rand(logits.shape[:-1], device=action.device) < flip.prob * float(flip._ou.eps)
+    rows = greedy_rows(td, flip._ou.greedy_envs)
+    if rows is not None:
+        hit &= ~rows.view(-1, *([1] * (hit.dim() - 1)))
+    choice = torch.where(hit, torch.randint_like(hit, k, dtype=torch.long), logits.argmax(-1))
+    one_hot = nn.functional.one_hot(choice, k).to(action.dtype) * 2 - 1
+    return torch.cat((motion, one_hot), dim=-1)
+
+
 def build_exploration_policy(
     actors: dict[str, TensorDictModule],
     action_specs: dict[str, TensorSpec],
@@ -197,9 +383,9 @@ def build_exploration_policy(
         actors' parameters. With ``cfg.target_flip > 0`` the exploration policy ends with a
         :class:`TargetChoiceNoise` for each group that has target columns.
     """
-    policy = TensorDictSequential(*actors.values())
+    policy = JointPolicy(*actors.values())
     noises, steps = build_noise_modules({g: action_specs[g] for g in actors}, cfg, device=device)
-    exploration_policy = TensorDictSequential(policy, *steps)
+    exploration_policy = JointPolicy(policy, *steps)
     return policy, exploration_policy, noises
 
 

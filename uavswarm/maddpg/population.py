@@ -25,10 +25,11 @@ from typing import Sequence
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from uavswarm.maddpg.evaluation import METRICS, EvalResult, evaluate, summarize
+from uavswarm.maddpg.exploration import JointPolicy
 
 __all__ = ["perturb_actor_state", "PopulationPolicy", "evaluate_population"]
 
@@ -120,6 +121,6 @@ def evaluate_population(actors: nn.ModuleDict, states: Sequence[dict], env, batt
     policies = []
     for copy_, state in zip(scratch, states):
         copy_.load_state_dict({k[len(_ACTORS):]: v for k, v in state["modules"].items() if k.startswith(_ACTORS)})
-        policies.append(TensorDictSequential(*copy_.values()))
+        policies.append(JointPolicy(*copy_.values()))
     result = evaluate(PopulationPolicy(policies, battles, list(actors)), env=env, num_battles=len(states) * battles, seed=seed)
     return [summarize({m: result.per_battle[m][c * battles:(c + 1) * battles] for m in METRICS}) for c in range(len(states))]

@@ -33,7 +33,6 @@ from typing import Any, Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 
@@ -47,6 +46,7 @@ from uavswarm.checkpoint import (
 )
 from uavswarm.maddpg.config import RecipeConfig
 from uavswarm.maddpg.evaluation import EPISODE_KEYS, EvalResult, _base_env, episode_metrics, evaluate
+from uavswarm.maddpg.exploration import JointPolicy
 from uavswarm.maddpg.learner import MADDPGLearner
 from uavswarm.maddpg.replay_factory import make_replay_buffer, stored_transitions
 
@@ -262,9 +262,9 @@ class MADDPGTrainer:
         if tcfg.revert_margin is not None:
             self._acting = copy.deepcopy(self.learner.actors)
             self.incumbent = self.learner.actor_state()
-            acting_policy = TensorDictSequential(*self._acting.values())
+            acting_policy = JointPolicy(*self._acting.values())
             noise_steps = list(self.learner.exploration_policy.module)[1:]  # shared noise state
-            self._acting_policies = (acting_policy, TensorDictSequential(acting_policy, *noise_steps))
+            self._acting_policies = (acting_policy, JointPolicy(acting_policy, *noise_steps))
         self.collector = Collector(
             self.env,
             self.exploration_policy,
