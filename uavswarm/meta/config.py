@@ -265,6 +265,27 @@ class MetaTestConfig(Config):
             and after) — the points of the reward / success curves.
         eval_battles: battles per evaluation (Table 4 metrics).
         eval_seed: seed of the evaluation battles.
+        anneal_fraction: the OU noise scale ``eps`` anneals linearly from ``eps_init`` to
+            ``eps_end`` over this fraction of ``frames`` (adaptation frames, the gate's
+            evaluation battles included) and stays at ``eps_end`` after it, so that the
+            adaptation ends exploiting; ``None`` keeps ``[exploration] annealing_frames``.
+            Paper silent; 0.5 spends the first half of the budget exploring.
+        revert_margin: the policy gate of :class:`~uavswarm.maddpg.config.TrainConfig` in the
+            adaptation run (``None``: off). Its evaluation battles are adaptation frames: they
+            count against ``frames`` and advance the ``eps`` schedule.
+        gate_every: collections between the gate's evaluations.
+        gate_battles: battles per gate evaluation.
+        gate_seed: seed of the gate's evaluations (not ``eval_seed``: the gate selects a policy).
+        gate_actor_lr: the actors' learning rate from the gate's first rejection on
+            (``TrainConfig.gate_actor_lr``; ``None``: unchanged).
+
+    Examples:
+        >>> MetaTestConfig(frames=8192, anneal_fraction=0.5).anneal_fraction
+        0.5
+        >>> MetaTestConfig(gate_actor_lr=1e-5)
+        Traceback (most recent call last):
+        ...
+        uavswarm.config.ConfigError: gate_actor_lr=1e-05 needs revert_margin (the gate whose rejections switch it on)
     """
 
     scenarios: tuple[str, ...] | list[str] = ("test-1", "test-2")
@@ -275,6 +296,12 @@ class MetaTestConfig(Config):
     eval_every: int = 5
     eval_battles: int = 64
     eval_seed: int = 12345
+    anneal_fraction: float | None = 0.5
+    revert_margin: float | None = None
+    gate_every: int = 2
+    gate_battles: int = 16
+    gate_seed: int = 2026
+    gate_actor_lr: float | None = None
 
     def check(self) -> None:
         self.scenarios = tuple(self.scenarios)
@@ -290,6 +317,18 @@ class MetaTestConfig(Config):
         check_range("warmup_frames", self.warmup_frames, 0)
         check_range("eval_every", self.eval_every, 0)
         check_range("eval_battles", self.eval_battles, 1)
+        if self.anneal_fraction is not None:
+            check_range("anneal_fraction", self.anneal_fraction, 0.0, 1.0, low_open=True)
+        if self.revert_margin is not None:
+            check_range("revert_margin", self.revert_margin, 0.0, 100.0)
+        check_range("gate_every", self.gate_every, 1)
+        check_range("gate_battles", self.gate_battles, 1)
+        if self.gate_actor_lr is not None:
+            check_range("gate_actor_lr", self.gate_actor_lr, 0.0, 1.0, low_open=True)
+            if self.revert_margin is None:
+                raise ConfigError(
+                    f"gate_actor_lr={self.gate_actor_lr} needs revert_margin (the gate whose rejections switch it on)"
+                )
 
 
 @dataclasses.dataclass
@@ -348,6 +387,12 @@ class MetaRecipeConfig(Config):
                 raise ConfigError(
                     f"meta.inner_lr needs exactly the keys 'actor' and 'critic', got {sorted(self.meta.inner_lr)}"
                 )
+        steps = self.meta_test.frames_per_batch // self.meta_test.num_envs
+        if self.maddpg.n_step > steps:
+            raise ConfigError(
+                f"maddpg.n_step={self.maddpg.n_step} is more than the {steps} steps per battle of an adaptation batch "
+                f"(meta_test.frames_per_batch / meta_test.num_envs), where k-step targets are cut"
+            )
         if self.replay.capacity < self.tasks.batch_size:
             raise ConfigError(
                 f"replay.capacity={self.replay.capacity} is smaller than tasks.batch_size={self.tasks.batch_size}"

@@ -15,6 +15,7 @@ its reset: :func:`~uavswarm.scenario.layout_set`).
 from __future__ import annotations
 
 import dataclasses
+import time
 import warnings
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -40,8 +41,13 @@ class MetaTestResult:
         frames: adaptation frames actually spent.
         before: Table 4 metrics of ξ itself (cold start, no adaptation).
         after: Table 4 metrics after the adaptation budget.
-        curve: ``[(frames, EvalResult)]`` from 0 to ``frames`` (the reward / success curves).
+        curve: ``[(frames, EvalResult)]`` from 0 to ``frames`` (the reward / success curves);
+            ``frames`` are adaptation frames: collected ones plus the gate's evaluation battles.
         trainer: the adapted :class:`MADDPGTrainer` (its ``policy`` plays the adapted battle).
+        wall_seconds: wall time of the adaptation at each point of ``curve`` (training and the
+            gate's evaluations; the curve's own measuring evaluations excluded).
+        gate_frames: env frames the policy gate's evaluations played (0 without a gate).
+        eps: the OU noise scale at each point of ``curve``.
     """
 
     scenario: str
@@ -50,15 +56,33 @@ class MetaTestResult:
     after: EvalResult
     curve: list[tuple[int, EvalResult]]
     trainer: Any = dataclasses.field(repr=False, default=None)
+    wall_seconds: list[float] = dataclasses.field(default_factory=list)
+    gate_frames: int = 0
+    eps: list[float] = dataclasses.field(default_factory=list)
+
+    def first_reaching(self, success: float) -> tuple[int, float] | None:
+        """``(adaptation frames, wall seconds)`` of the first curve point whose noise-free success
+        rate (percent) is at least ``success``; ``None`` if no point reaches it.
+
+        Examples:
+            >>> # res.first_reaching(50.0)  ->  (24576, 131.2)
+        """
+        for i, (frames, result) in enumerate(self.curve):
+            if float(result.success_rate.mean) >= success:
+                return frames, (self.wall_seconds[i] if i < len(self.wall_seconds) else float("nan"))
+        return None
 
     def summary(self) -> dict[str, Any]:
-        """Plain data (JSON-serializable): means and stds before/after, and the curve."""
+        """Plain data (JSON-serializable): means and stds before/after, the curve and its times."""
         return {
             "scenario": self.scenario,
             "frames": self.frames,
             "before": self.before.as_dict(),
             "after": self.after.as_dict(),
             "curve": [(f, r.as_dict()) for f, r in self.curve],
+            "wall_seconds": list(self.wall_seconds),
+            "gate_frames": self.gate_frames,
+            "eps": list(self.eps),
         }
 
 
@@ -68,11 +92,26 @@ def _scenario(recipe, name: str, max_steps: int | None) -> ScenarioConfig:
     return scenario_config(name, **({} if max_steps is None else {"max_steps": max_steps}))
 
 
-def _env_fn(scenario: ScenarioConfig, device: str):
+def _env_fn(scenario: ScenarioConfig, device: str, counter: list[int] | None = None):
+    """``env_fn`` of a :class:`MADDPGTrainer`; with ``counter``, the env steps of every env but the
+    first (the trainer's training env, built first) are added to ``counter[0]``: what the gate's
+    evaluations play."""
+    built = [0]
+
     def env_fn(num_envs: int, seed: int):
         from uavswarm.envs import SwarmEnv
 
-        return SwarmEnv(scenario, num_envs=num_envs, device=device, seed=seed)
+        env = SwarmEnv(scenario, num_envs=num_envs, device=device, seed=seed)
+        built[0] += 1
+        if counter is not None and built[0] > 1:
+            step = env._step
+
+            def counted_step(tensordict):
+                counter[0] += env.num_envs
+                return step(tensordict)
+
+            env._step = counted_step
+        return env
 
     return env_fn
 
@@ -86,6 +125,7 @@ def maddpg_recipe_for(
     device: str,
     test: MetaTestConfig | None = None,
     progress: bool = False,
+    anneal_frames: int | None = None,
 ) -> RecipeConfig:
     """The :class:`RecipeConfig` of a MADDPG run on ``scenario`` with ``recipe``'s MADDPG settings.
 
@@ -101,6 +141,11 @@ def maddpg_recipe_for(
         test: collector sizes and evaluation settings (default: ``recipe.meta_test`` for a
             meta recipe, the MADDPG recipe's own ``[train]`` sizes and ``[eval]`` otherwise).
         progress: tqdm bar of the MADDPG loop.
+        anneal_frames: ``[exploration] annealing_frames`` of the run (``None``: the recipe's).
+
+    With a ``test`` (or a meta recipe's ``[meta_test]``) whose ``revert_margin`` is set, the run
+    has the policy gate (``train.revert_margin``, ``eval_every = test.gate_every``,
+    ``eval_battles = test.gate_battles``, ``eval_seed = test.gate_seed``, ``gate_actor_lr``).
     """
     if test is None and isinstance(recipe, RecipeConfig):
         # A MADDPG recipe keeps its own collector sizes and evaluation settings; the run has no
@@ -120,13 +165,18 @@ def maddpg_recipe_for(
             warmup_frames=test.warmup_frames,
             device=device,
             seed=seed,
-            eval_every=0,
-            eval_battles=test.eval_battles,
+            eval_every=test.gate_every if test.revert_margin is not None else 0,
+            eval_battles=test.gate_battles if test.revert_margin is not None else test.eval_battles,
+            eval_seed=test.gate_seed,
+            revert_margin=test.revert_margin,
+            gate_actor_lr=test.gate_actor_lr,
             checkpoint_every=0,
             progress_bar=progress,
         )
         eval_cfg = EvalConfig(scenarios=(scenario,), battles=test.eval_battles, seed=test.eval_seed)
     tables = {name: getattr(recipe, name) for name in ("maddpg", "network", "exploration", "replay", "logger")}
+    if anneal_frames is not None:
+        tables["exploration"] = tables["exploration"].replace(annealing_frames=int(anneal_frames))
     return RecipeConfig(
         name=f"{recipe.name}-{scenario}",
         description=recipe.description,
@@ -165,12 +215,20 @@ def meta_test(
             keeps the scenario's).
         progress: tqdm bar over the adaptation frames.
 
+    The adaptation runs collection by collection until ``frames`` adaptation frames are spent:
+    the collected frames plus, with the policy gate (``test.revert_margin``), every env step of
+    the gate's evaluation battles, which also advance the OU noise schedule; the last
+    collection (and gate evaluation) may end past ``frames``, and ``result.frames`` says by how
+    much. With ``test.anneal_fraction`` the noise scale reaches ``eps_end`` after that fraction
+    of ``frames``. A point of the curve is measured every ``test.eval_every`` collections
+    (``test.eval_battles`` noise-free battles on ``test.eval_seed``), not counted as adaptation.
+
     Returns:
         a :class:`MetaTestResult`.
 
     Examples:
         >>> # res = meta_test("runs/mw_maddpg-seed0/xi.pt", recipe, "test-1", frames=20_000)
-        >>> # print(res.before.success_rate, "->", res.after.success_rate)
+        >>> # print(res.before.success_rate, "->", res.after.success_rate, res.first_reaching(50.0))
     """
     given_test = test
     if test is None:
@@ -181,33 +239,51 @@ def meta_test(
     if device is None:
         device = recipe.meta_train.device if isinstance(recipe, MetaRecipeConfig) else recipe.train.device
     device = str(device)
-    mrecipe = maddpg_recipe_for(recipe, scenario, frames=frames, seed=seed, device=device, test=given_test)
+    anneal = None if test.anneal_fraction is None else max(1, round(test.anneal_fraction * frames))
+    mrecipe = maddpg_recipe_for(recipe, scenario, frames=frames, seed=seed, device=device, test=given_test,
+                                anneal_frames=anneal)
     scenario_cfg = _scenario(recipe, scenario, max_steps)
-    trainer = MADDPGTrainer(mrecipe, device=device, logger=logger, output_dir=None, env_fn=_env_fn(scenario_cfg, device))
+    gate_counter = [0]
+    trainer = MADDPGTrainer(mrecipe, device=device, logger=logger, output_dir=None,
+                            env_fn=_env_fn(scenario_cfg, device, gate_counter))
     if initialization is not None:
         load_initialization(trainer.learner, initialization)
 
     def evaluation() -> EvalResult:
         return trainer.evaluate(scenario_cfg, num_battles=test.eval_battles, seed=test.eval_seed)
 
-    curve = [(0, evaluation())]
+    def eps() -> float:
+        return float(next(iter(trainer.learner.noises.values())).eps)
+
+    def spent() -> int:
+        return trainer.frames + gate_counter[0]
+
+    curve, walls, epss = [(0, evaluation())], [0.0], [eps()]
     per_batch = mrecipe.train.frames_per_batch
-    chunk = per_batch * (test.eval_every or max(1, -(-frames // per_batch)))
     bar = None
     if progress and frames > 0:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=frames, unit="frame", desc=f"meta-test {scenario}", leave=False)
-    while trainer.frames < frames:
-        start = trainer.frames
-        trainer.train(min(chunk, frames - trainer.frames), progress=False)
-        curve.append((trainer.frames, evaluation()))
+    wall, collections = 0.0, 0
+    while spent() < frames:
+        start, gate_before, t0 = spent(), gate_counter[0], time.perf_counter()
+        trainer.train(per_batch, progress=False)  # one collection, its updates, the gate when due
+        if gate_counter[0] > gate_before:  # the gate's battles are adaptation frames: the schedule moves on
+            trainer.learner.step_exploration(gate_counter[0] - gate_before)
+        wall += time.perf_counter() - t0
+        collections += 1
+        if (test.eval_every and collections % test.eval_every == 0) or spent() >= frames:
+            curve.append((spent(), evaluation()))
+            walls.append(wall)
+            epss.append(eps())
         if bar is not None:
-            bar.update(trainer.frames - start)
+            bar.update(min(spent(), frames) - min(start, frames))
     if bar is not None:
         bar.close()
     return MetaTestResult(
-        scenario=scenario, frames=trainer.frames, before=curve[0][1], after=curve[-1][1], curve=curve, trainer=trainer
+        scenario=scenario, frames=spent(), before=curve[0][1], after=curve[-1][1], curve=curve, trainer=trainer,
+        wall_seconds=walls, gate_frames=gate_counter[0], eps=epss,
     )
 
 
