@@ -1,4 +1,5 @@
-"""The main job: MW-MADDPG vs MAML-MADDPG vs MADDPG on new battle layouts (paper §5.2, Table 4).
+"""The main job: MW-MADDPG against MAML-MADDPG, MADDPG, domain-randomized MADDPG and a start
+from scratch on new battle layouts (paper §5.2, Table 4).
 
     python examples/mw_maddpg.py                 # the whole comparison on the small embedded budget
     python examples/mw_maddpg.py --help          # every option
@@ -10,17 +11,30 @@ What it does, per seed:
    one persistent weight ``W_k`` per scenario;
 2. **MAML-MADDPG**: the same with uniform, fixed weights (``recipes/maml_maddpg.toml``);
 3. **MADDPG**: no meta-training, plain MADDPG on the training scenarios train-1 and train-2
-   (``recipes/maddpg_rper_forget.toml``; each battle on one of them, drawn at its reset) for
-   as many frames as the meta-training used;
-4. **meta-test**: each initialization is evaluated on test-1 and test-2 (cold start), trained
+   (each battle on one of them, drawn at its reset) for as many frames as the meta-training used;
+4. **domain-randomized MADDPG** (``dr-maddpg``): plain MADDPG on the ``random`` task
+   distribution (a new layout every battle) for the same frames;
+5. **from scratch** (``scratch``): no pre-training at all;
+6. **meta-test**: each initialization is evaluated on test-1 and test-2 (cold start), trained
    further there for the same adaptation budget, and evaluated again (Table 4 metrics:
    reward, success rate, strategic-location ruin number, detect / attack UAVs alive); the
    initializations are also evaluated, without adaptation, on train-1 and train-2.
 
-It prints a Table-4-style comparison (mean ± std over the seeds run) with the paper's numbers
-beside it, and writes into ``--output-dir`` (default ``runs/mw_maddpg``): ``results.md`` and
+Every arm uses one learner: the ``[maddpg]``, ``[network]``, ``[exploration]`` and ``[replay]``
+tables of the MADDPG recipe (``--recipe-maddpg``; with the default ``--options default``
+``recipes/maddpg_rper_forget_ego_gated.toml``), in meta-training, pre-training and adaptation
+alike; the meta recipes give the meta-trainer, the tasks and the adaptation protocol
+(``[meta_test]``, the same for every arm). The OU noise anneals to its end value within the
+adaptation budget (``meta_test.anneal_fraction``); ``--adapt-gate`` adds the MADDPG recipe's
+policy gate to every arm's adaptation, its evaluation battles counted as adaptation frames.
+
+It prints the comparison per test scenario — success and reward after adaptation, the cold
+start, adaptation frames and wall minutes to 50 % / 80 % success, mean ± 95 % confidence
+interval over the seeds, Welch's t-test of MW-MADDPG against each arm, the paper's Table 4
+beside — then the Table-4-style tables, and writes into ``--output-dir`` (default
+``runs/mw_maddpg``): ``results.md`` and
 ``results.json``, ``reward_curves.png`` / ``success_curves.png`` (metrics against adaptation
-frames on the test scenarios, as the paper's Fig. 6–7), ``task_weights.png`` (MW-MADDPG's
+frames on the test scenarios with 95 % confidence bands, as the paper's Fig. 6–7), ``task_weights.png`` (MW-MADDPG's
 ``W_k`` over meta steps), ``battle_test-1.gif`` (one test battle of the adapted MW-MADDPG), the
 logs (CSV through ``torchrl.record.loggers``, or W&B offline: one run per method, seed and
 test scenario, and a ``summary`` run with the plots and the GIF as media) and checkpoints. ``--resume``
@@ -28,11 +42,12 @@ reuses finished (method, seed) runs and continues interrupted meta-training from
 checkpoint.
 
 Budgets (``--budget``) scale the recipes' frame counts, never their algorithmic settings:
-``test`` runs in seconds (the test suite), ``small`` (default; 2 seeds) in 7 min wall / 4.9 min
-CPU on the 2-core development machine, ``medium`` is the benchmark's (≈ 7.5 min CPU per seed),
-``large`` the ~2-hour benchmark's (≈ 43 min CPU per seed), ``recipe`` uses the recipe files as
-written (meant for a GPU machine). ``--options ego`` swaps all three recipes for their ``*_ego``
-versions (the paper's settings plus the four learning options of ``docs/maddpg.md``).
+``test`` runs in seconds (the test suite), ``small`` is the default (2 seeds, every arm; the
+time it takes is in ``docs/meta.md``), ``bench`` the 5-seed benchmark's (about 20 CPU-minutes per
+seed and arm), ``medium`` and ``large`` earlier benchmarks', ``recipe`` the recipe files as written
+(meant for a GPU machine). ``--options`` picks the recipe set: ``default`` (the default MADDPG
+recipe's learner for every arm), ``paper`` (Table 3 as written) or ``ego`` (the paper's settings
+plus the four learning options of ``docs/maddpg.md``).
 """
 
 from __future__ import annotations
@@ -54,9 +69,10 @@ if str(ROOT) not in sys.path:  # run from a checkout without installing
 from uavswarm.config import ConfigError, run_main  # noqa: E402
 from uavswarm.maddpg.config import RecipeConfig, load_recipe  # noqa: E402
 from uavswarm.maddpg.evaluation import METRICS, EvalResult  # noqa: E402
+from uavswarm.meta.compare import ARMS, compare, comparison_markdown, learner_config, with_learner  # noqa: E402
 from uavswarm.meta.config import MetaRecipeConfig, MetaTestConfig, load_meta_recipe  # noqa: E402
 
-METHODS = ("mw-maddpg", "maml-maddpg", "maddpg")
+METHODS = ARMS
 TRAIN_SCENARIOS = ("train-1", "train-2")
 TEST_SCENARIOS = ("test-1", "test-2")
 
@@ -88,11 +104,14 @@ PAPER_FIG67 = {
 #: ``test`` budget only). MADDPG gets the meta methods' frame count unless --pretrain-frames.
 BUDGETS: dict[str, dict[str, Any] | None] = {
     "test": dict(iterations=1, meta_steps=1, task_envs=2, task_steps=10, batch_size=16,
-                 adapt_frames=64, test_envs=4, frames_per_batch=32, warmup=32, eval_every=1,
+                 adapt_frames=128, test_envs=4, frames_per_batch=64, warmup=64, eval_every=1,
                  eval_battles=2, updates_per_batch=2, hidden=[16, 16, 16], max_steps=20),
     "small": dict(iterations=5, meta_steps=4, task_envs=8, task_steps=150, batch_size=256,
                   adapt_frames=4096, test_envs=16, frames_per_batch=512, warmup=512, eval_every=4,
                   eval_battles=32, updates_per_batch=16, hidden=None, max_steps=None),
+    "bench": dict(iterations=12, meta_steps=8, task_envs=16, task_steps=150, batch_size=256,
+                  adapt_frames=32768, test_envs=32, frames_per_batch=1024, warmup=1024, eval_every=4,
+                  eval_battles=64, updates_per_batch=32, hidden=None, max_steps=None),
     "medium": dict(iterations=16, meta_steps=8, task_envs=16, task_steps=150, batch_size=256,
                    adapt_frames=16384, test_envs=32, frames_per_batch=1024, warmup=1024, eval_every=4,
                    eval_battles=64, updates_per_batch=32, hidden=None, max_steps=None),
@@ -104,6 +123,8 @@ BUDGETS: dict[str, dict[str, Any] | None] = {
 
 #: Recipe files (under ``recipes/``) of each method per ``--options`` set.
 OPTION_SETS: dict[str, dict[str, str]] = {
+    "default": {"mw-maddpg": "mw_maddpg_default.toml", "maml-maddpg": "maml_maddpg_default.toml",
+                "maddpg": "maddpg_rper_forget_ego_gated.toml"},
     "paper": {"mw-maddpg": "mw_maddpg.toml", "maml-maddpg": "maml_maddpg.toml", "maddpg": "maddpg_rper_forget.toml"},
     "ego": {"mw-maddpg": "mw_maddpg_ego.toml", "maml-maddpg": "maml_maddpg_ego.toml",
             "maddpg": "maddpg_rper_forget_ego.toml"},
@@ -123,12 +144,13 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="mw_maddpg.py",
-        description="Meta-train MW-MADDPG and MAML-MADDPG, train MADDPG, meta-test all three on "
-        "test-1/test-2 and compare them with the paper's Table 4.",
+        description="Meta-train MW-MADDPG and MAML-MADDPG, train MADDPG on train-1/2 and on random layouts, "
+        "adapt each (and a fresh start) on test-1/test-2 and compare them with the paper's Table 4.",
         formatter_class=_HelpFormatter,
     )
-    p.add_argument("--options", default="paper", choices=list(OPTION_SETS),
-                   help="recipe set of all three methods: paper (Table 3 as written) or ego (plus the four "
+    p.add_argument("--options", default="default", choices=list(OPTION_SETS),
+                   help="recipe set: default (every arm on the learner of the default MADDPG recipe, "
+                   "maddpg_rper_forget_ego_gated.toml), paper (Table 3 as written) or ego (plus the four "
                    "learning options of docs/maddpg.md, 'Options beyond the paper'); --recipe-* override it")
     p.add_argument("--recipe-mw", default=None,
                    help="MW-MADDPG recipe (a MetaRecipeConfig TOML; unset: recipes/mw_maddpg.toml, or "
@@ -138,13 +160,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="MAML-MADDPG recipe (a MetaRecipeConfig TOML with meta.weighting = 'uniform'; unset: "
                    "recipes/maml_maddpg.toml, or maml_maddpg_ego.toml with --options ego)")
     p.add_argument("--recipe-maddpg", default=None,
-                   help="MADDPG baseline recipe (a RecipeConfig TOML, trained on train-1 and train-2; unset: "
-                   "recipes/maddpg_rper_forget.toml, or maddpg_rper_forget_ego.toml with --options ego)")
+                   help="MADDPG recipe (a RecipeConfig TOML): its [maddpg], [network], [exploration] and [replay] "
+                   "tables are every arm's learner, and it trains the MADDPG and domain-randomized arms (unset: "
+                   "the --options set's, recipes/maddpg_rper_forget_ego_gated.toml by default)")
+    p.add_argument("--adapt-gate", action="store_true",
+                   help="adapt every arm with the MADDPG recipe's policy gate ([train] revert_margin, "
+                   "gate_actor_lr, eval_every, eval_seed); its evaluation battles count as adaptation frames")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, metavar="METHOD",
                    help=f"methods to run, any of {', '.join(METHODS)}")
     p.add_argument("--budget", default="small", choices=list(BUDGETS),
-                   help="frame budget: test (seconds), small (~7 min on 2 CPU cores), medium "
-                   "(benchmark, ~7.5 CPU-min per seed), large (the ~2 h benchmark, ~6x medium), recipe "
+                   help="frame budget: test (seconds), small (the default run), bench (the 5-seed benchmark, "
+                   "~20 CPU-min per seed and arm), medium, large (earlier benchmarks), recipe "
                    "(the recipe files as written)")
     p.add_argument("--iterations", type=int, default=None,
                    help="meta-training iterations (overrides the budget)")
@@ -172,6 +198,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--no-references", action="store_true",
                    help="skip the reference rows (random actions, charge, scripted red doctrine)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-report", action="store_true",
+                   help="only run the (method, seed) units into --output-dir/results (no report, plots, GIF): "
+                   "what the benchmark's workers do")
     args = p.parse_args(argv)
     for method, key in (("mw-maddpg", "recipe_mw"), ("maml-maddpg", "recipe_maml"), ("maddpg", "recipe_maddpg")):
         if getattr(args, key) is None:
@@ -207,7 +236,8 @@ def scaled_meta_recipe(recipe: MetaRecipeConfig, args: argparse.Namespace, seed:
         train = train.replace(iterations=budget["iterations"], meta_steps_per_iteration=budget["meta_steps"])
         test = test.replace(frames=budget["adapt_frames"], num_envs=budget["test_envs"],
                             frames_per_batch=budget["frames_per_batch"], warmup_frames=budget["warmup"],
-                            eval_every=budget["eval_every"], eval_battles=budget["eval_battles"])
+                            eval_every=budget["eval_every"], eval_battles=budget["eval_battles"],
+                            gate_battles=min(test.gate_battles, budget["eval_battles"]))
         maddpg = maddpg.replace(updates_per_batch=budget["updates_per_batch"])
         if budget["hidden"] is not None:
             network = network.replace(hidden=tuple(budget["hidden"]))
@@ -288,12 +318,19 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
     progress = not args.no_progress
     t0 = time.perf_counter()
     info: dict[str, Any] = {"method": method, "seed": seed}
-    if method == "maddpg":
+    if method == "scratch":
+        recipe, xi = recipes["maddpg"](seed), None  # the learner's tables; nothing is pre-trained
+        info["pretrain_frames"] = 0
+        info["learner"] = None
+    elif method in ("maddpg", "dr-maddpg"):
         recipe = recipes["maddpg"](seed)
         frames = args.pretrain_frames or meta_training_frames(mw_recipe)
-        xi, _ = pretrain_maddpg(recipe, TRAIN_SCENARIOS, frames=frames, seed=seed, device=args.device,
+        scenarios = TRAIN_SCENARIOS if method == "maddpg" else ("random",)  # random: a new layout per battle
+        xi, _ = pretrain_maddpg(recipe, scenarios, frames=frames, seed=seed, device=args.device,
                                 logger=logger, max_steps=mw_recipe.max_steps, progress=progress)
         info["pretrain_frames"] = frames
+        info["pretrain_scenarios"] = list(scenarios)
+        info["learner"] = learner_config(recipe)
     else:
         recipe = recipes[method](seed)
         trainer = MetaMADDPGTrainer(recipe, device=args.device, logger=logger, output_dir=unit_dir)
@@ -304,6 +341,7 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
         trainer.save_initialization()
         xi = trainer.initialization()
         info["pretrain_frames"] = trainer.frames
+        info["learner"] = learner_config(recipe)
         info["weights_history"] = trainer.weights_history.tolist()
         info["task_names"] = trainer.task_names
         info["meta_history"] = trainer.history
@@ -312,7 +350,7 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
 
     t1 = time.perf_counter()
     info["train_eval"] = {}
-    for scenario in TRAIN_SCENARIOS:
+    for scenario in TRAIN_SCENARIOS if xi is not None else ():
         info["train_eval"][scenario] = _evaluate_xi(xi, recipe, shared_test, scenario, args.device,
                                                     mw_recipe.max_steps).as_dict()
     info["test"] = {}
@@ -322,6 +360,7 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
                         max_steps=mw_recipe.max_steps, progress=progress, logger=test_logger)
         close_logger(test_logger)
         info["test"][scenario] = res.summary()
+        info.setdefault("adapt_learner", learner_config(res.trainer.recipe))
         if method == "mw-maddpg" and scenario == "test-1" and "gif_policy" not in keep:
             keep["gif_policy"] = res.trainer.policy
     info["meta_test_seconds"] = time.perf_counter() - t1
@@ -390,7 +429,7 @@ def markdown_report(agg: dict, units: list[dict], args: argparse.Namespace, seco
     methods = [m for m in METHODS if any(u["method"] == m for u in units)]
     names = {"reward": "reward", "success_rate": "success %", "ruin_number": "ruin number",
              "detect_alive": "detect alive", "attack_alive": "attack alive"}
-    lines = ["# MW-MADDPG vs MAML-MADDPG vs MADDPG (paper Table 4)", ""]
+    lines = ["# MW-MADDPG against MAML-MADDPG, MADDPG, domain-randomized MADDPG and from scratch (paper Table 4)", ""]
     frames = {m: sorted({u["pretrain_frames"] for u in units if u["method"] == m}) for m in methods}
     adapt = sorted({r["frames"] for u in units for r in u["test"].values()})
     lines += [
@@ -401,7 +440,13 @@ def markdown_report(agg: dict, units: list[dict], args: argparse.Namespace, seco
         f"took {sum(u['pretrain_seconds'] + u['meta_test_seconds'] for u in units) / 60:.1f} min of wall time in "
         "all, counting runs reused by --resume or run by parallel workers.",
         "",
-        "Recipes: " + ", ".join(f"{m}: `{p}`" for m, p in recipes_used.items() if m in methods) + ".",
+        "Recipes: " + ", ".join(f"{m}: `{p}`" for m, p in recipes_used.items() if m in methods or m == "learner")
+        + ". Every arm's learner (network, losses, optimisers, noise, replay) is the MADDPG recipe's; "
+        "dr-maddpg pre-trains on the `random` task distribution (a new layout per battle), scratch not at all.",
+        "",
+        "## Adaptation on the test scenarios: every arm, 95 % confidence intervals, significance",
+        "",
+        comparison_markdown(compare(units, TEST_SCENARIOS, arms=methods), PAPER_TABLE4),
     ]
 
     def with_paper(title: str, phase: str, scenarios: tuple[str, ...]) -> list[str]:
@@ -458,8 +503,9 @@ def write_plots(units: list[dict], out: Path) -> list[Path]:
                 points = [(f, r[metric][0]) for f, r in res["curve"]]
                 curves.setdefault(scenario, {}).setdefault(u["method"], []).append(points)
         if curves:
-            written.append(plot_curves(curves, out / name, ylabel=label, bounds=bounds,
-                                       title=f"meta-test: {label} against adaptation frames (mean ± std over seeds)"))
+            written.append(plot_curves(curves, out / name, ylabel=label, bounds=bounds, band="ci",
+                                       title=f"adaptation: {label} against adaptation frames "
+                                       "(mean, 95 % CI over seeds)"))
     mw = [u for u in units if u["method"] == "mw-maddpg" and u.get("weights_history")]
     if mw:
         written.append(plot_weights({f"seed {u['seed']}": torch.tensor(u["weights_history"]) for u in mw},
@@ -485,9 +531,19 @@ def main(argv: list[str] | None = None) -> dict:
     out = Path(args.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     try:
-        base = {"mw-maddpg": load_meta_recipe(args.recipe_mw), "maml-maddpg": load_meta_recipe(args.recipe_maml)}
-        if "maddpg" in args.methods:
-            base["maddpg"] = load_recipe(args.recipe_maddpg)
+        base = {"maddpg": load_recipe(args.recipe_maddpg)}
+        # one learner for every arm: the MADDPG recipe's [maddpg], [network], [exploration], [replay]
+        base["mw-maddpg"] = with_learner(load_meta_recipe(args.recipe_mw), base["maddpg"])
+        base["maml-maddpg"] = with_learner(load_meta_recipe(args.recipe_maml), base["maddpg"])
+        if args.adapt_gate:
+            train = base["maddpg"].train
+            if train.revert_margin is None:
+                raise ConfigError(f"--adapt-gate: {args.recipe_maddpg} has no policy gate (train.revert_margin)")
+            gate = dict(revert_margin=train.revert_margin, gate_actor_lr=train.gate_actor_lr,
+                        gate_every=train.eval_every, gate_battles=train.eval_battles,
+                        gate_seed=train.eval_seed if train.eval_seed is not None else 2026)
+            for m in ("mw-maddpg", "maml-maddpg"):
+                base[m] = base[m].replace(meta_test=base[m].meta_test.replace(**gate))
     except ConfigError as err:
         raise SystemExit(f"error: {err}") from None
     if base["mw-maddpg"].method != "mw-maddpg":
@@ -498,9 +554,9 @@ def main(argv: list[str] | None = None) -> dict:
         "mw-maddpg": lambda s: scaled_meta_recipe(base["mw-maddpg"], args, s),
         "maml-maddpg": lambda s: scaled_meta_recipe(base["maml-maddpg"], args, s),
     }
-    if "maddpg" in base:
-        recipes["maddpg"] = lambda s: scaled_maddpg_recipe(base["maddpg"], scaled_meta_recipe(base["mw-maddpg"], args, s), args)
-    recipes_used = {"mw-maddpg": args.recipe_mw, "maml-maddpg": args.recipe_maml, "maddpg": args.recipe_maddpg}
+    recipes["maddpg"] = lambda s: scaled_maddpg_recipe(base["maddpg"], scaled_meta_recipe(base["mw-maddpg"], args, s), args)
+    recipes_used = {"mw-maddpg": args.recipe_mw, "maml-maddpg": args.recipe_maml, "maddpg": args.recipe_maddpg,
+                    "learner": args.recipe_maddpg}
 
     t0, c0 = time.perf_counter(), time.process_time()
     units: list[dict] = []
@@ -527,6 +583,10 @@ def main(argv: list[str] | None = None) -> dict:
             bar.set_postfix_str(f"{method} seed {seed} done")
     if bar is not None:
         bar.close()
+    if args.no_report:
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+        return {"table": "", "aggregate": aggregate(units), "files": [], "seconds": seconds, "cpu_seconds": cpu,
+                "units": units}
 
     references = None
     if not args.no_references:
@@ -548,13 +608,15 @@ def main(argv: list[str] | None = None) -> dict:
     table = markdown_report(agg, units, args, seconds, cpu, recipes_used, references)
     (out / "results.md").write_text(table)
     (out / "results.json").write_text(json.dumps({"aggregate": agg, "units": units, "references": references,
+                                                  "comparison": compare(units, TEST_SCENARIOS,
+                                                                        arms=[m for m in METHODS if m in args.methods]),
                                                   "seconds": seconds,
                                                   "cpu_seconds": cpu, "argv": sys.argv[1:] if argv is None else argv}))
     log_summary_media(args, out, files)
     files += [out / "results.md", out / "results.json"]
     print(table)
     print("wrote: " + ", ".join(str(f) for f in files))
-    return {"table": table, "aggregate": agg, "files": files, "seconds": seconds, "cpu_seconds": cpu}
+    return {"table": table, "aggregate": agg, "files": files, "seconds": seconds, "cpu_seconds": cpu, "units": units}
 
 
 if __name__ == "__main__":

@@ -122,8 +122,9 @@ def plot_curves(
     ylabel: str,
     title: str = "",
     bounds: tuple[float, float] | None = None,
+    band: str = "std",
 ) -> Path:
-    """One panel per scenario, one line per method: mean ± std band over seeds against frames.
+    """One panel per scenario, one line per method: mean and a band over seeds against frames.
 
     Args:
         curves: ``{scenario: {method: [(frames, value), ...] per seed, as a list of such lists}}``
@@ -133,7 +134,9 @@ def plot_curves(
         ylabel: the metric's label.
         title: figure title.
         bounds: ``(low, high)`` the metric cannot leave (e.g. ``(0, 100)`` for a success
-            rate); the std band is clipped to it.
+            rate); the band is clipped to it.
+        band: ``"std"`` (mean ± the population std over seeds) or ``"ci"`` (the Student-t 95 %
+            confidence interval of the mean, :func:`uavswarm.meta.stats.mean_ci`).
 
     Returns:
         the path written.
@@ -146,6 +149,8 @@ def plot_curves(
     """
     if not curves:
         raise ValueError("no curves to plot")
+    if band not in ("std", "ci"):
+        raise ValueError(f"band={band!r} is not one of 'std', 'ci'")
     plt = _pyplot()
     scenarios = list(curves)
     fig, axes = plt.subplots(1, len(scenarios), figsize=(5.5 * len(scenarios), 3.8), dpi=100, squeeze=False)
@@ -155,10 +160,16 @@ def plot_curves(
             if not runs:
                 continue
             n = min(len(r) for r in runs)
-            x = torch.tensor([p[0] for p in runs[0][:n]], dtype=torch.float64)
+            # seeds aligned by position; their frames may differ by a gate evaluation: the mean frame
+            x = torch.tensor([[p[0] for p in r[:n]] for r in runs], dtype=torch.float64).mean(0)
             y = torch.tensor([[p[1] for p in r[:n]] for r in runs], dtype=torch.float64)  # (seeds, n)
             mean = y.mean(0)
-            std = y.std(0, unbiased=False)
+            if band == "ci" and y.shape[0] > 1:
+                from uavswarm.meta.stats import t_ppf
+
+                std = t_ppf(0.975, y.shape[0] - 1) * y.std(0, unbiased=True) / y.shape[0] ** 0.5
+            else:
+                std = y.std(0, unbiased=False)
             line = ax.plot(x.numpy(), mean.numpy(), marker="o", ms=3, label=method)[0]
             if y.shape[0] > 1:
                 low, high = std_band(mean, std, bounds)
