@@ -238,3 +238,33 @@ def test_batched_multiagent_mlp_is_torchrl_mlp(shared, lead):
             torch.testing.assert_close(p.grad, q.grad, **TOL)
     with pytest.raises(ValueError, match="shape"):
         ours(torch.randn(2, 3, 6))
+
+
+def test_groups_with_different_options_take_the_reference_path():
+    """The fused math assumes one set of loss options for every group; when a group's differs
+    the loss returns the reference path's result instead."""
+    learner = make_learner(network=NetworkConfig(num_critics=2), actor_preact_l2=0.01)
+    learner.loss_module.group_losses["attack"].actor_preact_l2 = 0.5
+    assert not learner.loss_module.fused_loss.uniform()
+    fused, reference = both_paths(learner, rich_batch())
+    for key in reference[0].keys():
+        assert torch.equal(fused[0][key], reference[0][key]), key
+
+
+def test_target_critics_are_seated_in_the_stacked_bank():
+    """The banked target critics are views of one stacked tensor per layer, so soft updates and
+    loads (in place) reach the fused path without a copy; a soft update made before the first
+    fused call (its leaves taken before the re-seating) is not lost."""
+    learner = make_learner(network=NetworkConfig(num_critics=2))
+    learner.loss_module.update_targets()  # keeps the target leaves before any fused call
+    learner.update(rich_batch(seed=1))  # first fused call: the targets are re-seated
+    fused = learner.loss_module.fused_loss
+    stacked = fused._own["target_critic_prepared"]
+    group = learner.loss_module.group_losses["detect"]
+    first_w = next(v for k, v in group.target_value_network_params.items(True, True) if k[-1] == "weight")
+    assert first_w.untyped_storage().data_ptr() == stacked[0][0].untyped_storage().data_ptr()
+    before = stacked[0][0].clone()
+    for _ in range(3):
+        learner.update(rich_batch(seed=2))  # each soft update moves the stack
+    assert not torch.equal(before, stacked[0][0])
+    assert_same(*both_paths(learner, rich_batch(seed=3)))

@@ -148,11 +148,12 @@ class _Critic:
 class _CriticBank:
     """Every group's critics, run as one batched MLP over all their heads where their shapes allow.
 
-    The heads of the K critics of every group (``K·Σ_g n_g`` of them, 14 for twin critics over
-    7 UAVs) read inputs of one width and have layers of one shape, so each layer is a single
-    ``baddbmm`` over the heads' stacked weights, critic-major (first every group's critic 1,
-    then every group's critic 2): the first critics alone, which the actor losses read, are a
-    leading slice. Otherwise each critic runs on its own.
+    The heads of the K critics of every group (``K·N`` of them for ``N`` UAVs, 14 for twin
+    critics over 7 UAVs) read inputs of one width and have layers of one shape, so each layer
+    is a single ``baddbmm`` over the heads' stacked weights, critic-major (first every group's
+    critic 1, then every group's critic 2): the first critics alone, which the actor losses
+    read, are a leading slice. Otherwise each critic runs on its own. Inputs and outputs cover
+    all UAVs of all groups, in group order: ``(B, N, D) → (B, N, K)``.
     """
 
     def __init__(self, critics: dict[str, _Critic]) -> None:
@@ -165,7 +166,8 @@ class _CriticBank:
             not m.share_params and _layout(m) == _layout(first) for m in mlps
         )
         self.mlp = first
-        self.heads = sum(slot[0].n_agents for c in critics.values() for slot in c.slots[:1])  # of one critic
+        self.sizes = [c.slots[0][0].n_agents for c in critics.values()]
+        self.heads = sum(self.sizes)  # of one critic
 
     def prepare(self, per_group: dict[str, list[Layers]]) -> list:
         """``{group: [layers of critic k]}`` → what :meth:`__call__` takes (the stacked layers when banked)."""
@@ -180,24 +182,39 @@ class _CriticBank:
             return [(w[: self.heads].detach(), b[: self.heads].detach()) for w, b in prepared]
         return {g: [[(w.detach(), b.detach()) for w, b in per_k[0]]] for g, per_k in prepared.items()}
 
-    def __call__(self, inputs: dict[str, torch.Tensor], prepared, k: int | None = None) -> dict[str, torch.Tensor]:
-        """``{group: (B, n_g, D) critic input}`` → ``{group: (B, n_g, K) values}`` (``K = k`` when given)."""
-        if not self.banked:
-            return {
-                g: torch.cat([slot[0].forward_with(x, lay) for slot, lay in zip(self.critics[g].slots, prepared[g])], dim=-1)
-                for g, x in inputs.items()
-            }
+    def __call__(self, x: torch.Tensor, prepared, k: int | None = None) -> torch.Tensor:
+        """``(B, N, D)`` critic inputs of all UAVs → ``(B, N, K)`` values (``K = k`` when given)."""
         k = self.k if k is None else k
-        x = torch.cat([inputs[g] for _ in range(k) for g in self.critics], dim=-2)
-        values = self.mlp.forward_with(x, prepared)  # (B, k·Σ n_g, 1), critic-major
-        per_critic = [dict(zip(self.critics, chunk.split([inputs[g].shape[-2] for g in self.critics], dim=-2)))
-                      for chunk in values.split(self.heads, dim=-2)]
-        return {g: torch.cat([c[g] for c in per_critic], dim=-1) for g in self.critics}
+        if not self.banked:
+            return torch.cat(
+                [
+                    torch.cat([slot[0].forward_with(x_g, lay) for slot, lay in zip(self.critics[g].slots, prepared[g][:k])], -1)
+                    for g, x_g in zip(self.critics, x.split(self.sizes, dim=-2))
+                ],
+                dim=-2,
+            )
+        values = self.mlp.forward_with(x if k == 1 else torch.cat([x] * k, dim=-2), prepared)  # (B, k·N, 1)
+        return values.view(x.shape[0], k, self.heads).transpose(1, 2)
 
 
 def _layout(mlp: BatchedMultiAgentMLP) -> list:
     """The layer sequence of an MLP: Linear keys and the types of the parameter-free layers."""
     return [step if isinstance(step, str) else type(step) for step in mlp._steps]
+
+
+def _joint_input(state: torch.Tensor, actions: Sequence[torch.Tensor], sizes: Sequence[int], features) -> torch.Tensor:
+    """``JointStateAction.join`` for all UAVs at once: ``(B, N, S + Σ n_k A_k [+ EGO_DIM])``.
+
+    ``actions`` is the joint action every head sees, or, as a list of joint actions (one per
+    group), what that group's heads see.
+    """
+    if isinstance(actions[0], torch.Tensor):
+        joint = torch.cat([state, *[a.flatten(-2) for a in actions]], dim=-1)
+        x = joint.unsqueeze(-2).expand(joint.shape[0], sum(sizes), joint.shape[-1])
+    else:
+        joints = [torch.cat([state, *[a.flatten(-2) for a in acts]], dim=-1) for acts in actions]
+        x = torch.cat([j.unsqueeze(-2).expand(j.shape[0], n, j.shape[-1]) for j, n in zip(joints, sizes)], dim=-2)
+    return x if features is None else torch.cat((x, features), -1)
 
 
 def _split_pair(fn, x: torch.Tensor, y: torch.Tensor, together: bool):
@@ -207,14 +224,22 @@ def _split_pair(fn, x: torch.Tensor, y: torch.Tensor, together: bool):
     return fn(torch.cat((x, y))).split((x.shape[0], y.shape[0]))
 
 
+#: The options of a group loss the fused computation reads; every group must share them.
+_OPTIONS = ("loss_function", "target_noise", "target_noise_clip", "actor_preact_l2", "n_motion", "use_prioritized_weights")
+
+
 class FusedMADDPGLoss:
     """Every group's MADDPG losses of a :class:`~uavswarm.maddpg.losses.MADDPGLoss`, fused.
 
-    Reads the keys and options of the loss's group losses at each call. The layer tensors of
-    the modules' own and target parameters are looked up once and kept: optimiser steps, soft
-    updates and ``load_state_dict`` change them in place, so they are always seen;
-    :meth:`invalidate` (called by ``MADDPGLoss`` on ``.to()``) drops them. Functional
-    parameters passed to a call are read from that call's tensordict.
+    All UAVs of all groups are computed together: one critic input for every head, one
+    batched MLP call per role (targets, predictions, actor values), the TD targets, losses and
+    per-group masked means on ``(B, N)`` tensors. Reads the keys and options of the loss's
+    group losses at each call (when the groups' options differ it returns ``None`` and the
+    loss takes its reference path). The layer tensors of the modules' own and target
+    parameters are looked up once and kept: optimiser steps, soft updates and
+    ``load_state_dict`` change them in place, so they are always seen; :meth:`invalidate`
+    (called by ``MADDPGLoss`` on ``.to()``) drops them. Functional parameters passed to a call
+    are read from that call's tensordict.
 
     Args:
         group_losses: ``{group: MADDPGGroupLoss}`` in joint-action order.
@@ -239,11 +264,25 @@ class FusedMADDPGLoss:
         self.actors = {g: _Actor(loss.actor_network) for g, loss in group_losses.items()}
         self.critics = {g: _Critic(loss.value_network, self.groups) for g, loss in group_losses.items()}
         self.bank = _CriticBank(self.critics)
+        self.sizes = self.bank.sizes
+        # the state-only critic columns of every head from one call (egocentric geometry of its UAV)
+        joints = [c.joint for c in self.critics.values()]
+        if all(j.egocentric_uavs is None for j in joints):
+            self.state_joint = None
+        elif all(j.egocentric_uavs is not None for j in joints):
+            self.state_joint = JointStateAction(self.bank.heads, [u for j in joints for u in j.egocentric_uavs])
+        else:
+            raise UnsupportedNetwork("some critics have egocentric state columns and others not")
+        # the actors' parameter-free input layers are row-wise: all groups' o and o' in one call
+        pre = next(iter(self.actors.values())).pre
+        self.pre_together = all(a.row_wise_pre and [type(m) for m in a.pre] == [type(m) for m in pre] for a in self.actors.values())
+        self._segments = None
         self._own: dict | None = None
 
     def invalidate(self) -> None:
         """Forget the kept layer tensors (after the parameters moved to new storage)."""
         self._own = None
+        self._segments = None
 
     def _own_layers(self) -> dict:
         """``{role: {group: layers}}`` of the modules' own and target parameters (kept, see above)."""
@@ -257,10 +296,51 @@ class FusedMADDPGLoss:
                     g: [_layers(s, l.target_value_network_params) for s in self.critics[g].slots] for g, l in losses.items()
                 },
             }
+            self._own["target_critic_prepared"] = self._seat_targets(self._own["target_critic"])
         return self._own
 
-    def __call__(self, tensordict: TensorDictBase, params: TensorDictBase | None = None, td_error_reduction: str = "max") -> TensorDict:
-        """The output of :meth:`MADDPGLoss.forward` (same keys, same side effects on ``tensordict``)."""
+    def _seat_targets(self, per_group: dict) -> list | None:
+        """The banked target critics' stacked layers, with every group's target tensors re-seated
+        as slices of them (``None`` when not banked).
+
+        The target critics take no gradient and change only in place (soft updates, loads), so
+        their stacked copy need not be rebuilt by concatenation at every call: each target
+        tensor becomes a view of its rows of the stack (same values, same object, same shape),
+        and whatever writes into it writes into the stack.
+        """
+        if not self.bank.banked:
+            return None
+        with torch.no_grad():
+            stacked = [(w.detach().clone(), b.detach().clone()) for w, b in self.bank.prepare(per_group)]
+            per_critic = [per_group[g][k] for k in range(self.bank.k) for g in self.groups]
+            for layer, (w_stack, b_stack) in enumerate(stacked):
+                row = 0
+                for layers in per_critic:
+                    w, b = layers[layer]
+                    if w.requires_grad or b.requires_grad:
+                        return None  # not plain target copies: leave them alone
+                    n = w.shape[0]
+                    w.data, b.data = w_stack[row : row + n], b_stack[row : row + n]
+                    row += n
+        return stacked
+
+    def uniform(self) -> bool:
+        """Whether every group loss has the same options, discount and estimator (what the fused math needs)."""
+        losses = list(self.group_losses.values())
+        first = losses[0]
+        key = lambda loss: (  # noqa: E731
+            tuple(getattr(loss, name) for name in _OPTIONS),
+            type(loss.value_estimator),
+            float(loss.value_estimator.gamma),
+            loss.loss_mask_key is None,
+        )
+        return all(key(loss) == key(first) for loss in losses[1:])
+
+    def __call__(self, tensordict: TensorDictBase, params: TensorDictBase | None = None, td_error_reduction: str = "max"):
+        """The output of :meth:`MADDPGLoss.forward` (same keys, same side effects on ``tensordict``),
+        or ``None`` when the group losses' options differ (see :meth:`uniform`)."""
+        if not self.uniform():
+            return None
         groups = self.groups
         own = self._own_layers()
         if params is None:
@@ -269,13 +349,14 @@ class FusedMADDPGLoss:
             a_layers = {g: _layers(self.actors[g].slot, params.get(("actor", g))) for g in groups}
             v_layers = {g: [_layers(s, params.get(("critic", g))) for s in self.critics[g].slots] for g in groups}
         batch = self._gather(tensordict)
-        out, td_errors = self.compute(batch, a_layers, v_layers, own["target_actor"], own["target_critic"])
+        out, td_errors = self.compute(batch, a_layers, v_layers, own["target_actor"], own["target_critic"],
+                                      target_v_prepared=own["target_critic_prepared"])
         weight = batch["weight"]
         for g, loss in self.group_losses.items():
             if weight is not None:  # as the reference path leaves it in the batch
                 tensordict.set((g, "priority_weight"), weight.reshape(-1, 1).expand(weight.shape[0], td_errors[g].shape[-1]))
             tensordict.set(loss.tensor_keys.priority, td_errors[g].unsqueeze(-1))
-        td_error = torch.cat([td_errors[g] for g in groups], dim=1)  # (B, N) over all UAVs
+        td_error = td_errors["all"]  # (B, N) over all UAVs
         tensordict.set("td_error", td_error.amax(1) if td_error_reduction == "max" else td_error.mean(1))
         return TensorDict(out, batch_size=[])
 
@@ -297,89 +378,127 @@ class FusedMADDPGLoss:
             }
         return batch
 
-    def compute(self, batch: dict, a_layers: dict, v_layers: dict, target_a_layers: dict, target_v_layers: dict):
-        """The losses from plain tensors: ``batch`` as :meth:`_gather` makes it, layers per group.
+    def _per_uav(self, batch: dict, name: str, shape, fill=None) -> torch.Tensor | None:
+        """Entry ``name`` of every group side by side ``(B, N, 1)``; a group without it gets ``fill``
+        (``None``: the result is ``None`` when no group has it)."""
+        parts = [batch[g][name] for g in self.groups]
+        if all(p is None for p in parts):
+            return None
+        parts = [p.reshape(shape[0], n, 1) if p is not None else torch.full((shape[0], n, 1), fill, device=shape[1])
+                 for p, n in zip(parts, self.sizes)]
+        return torch.cat(parts, dim=-2)
+
+    def _group_matrix(self, like: torch.Tensor) -> torch.Tensor:
+        """``(N, G)`` 0/1: which group each UAV column belongs to (sums per group by one product)."""
+        if self._segments is None or self._segments.dtype != like.dtype or self._segments.device != like.device:
+            rows = torch.repeat_interleave(torch.arange(len(self.sizes)), torch.tensor(self.sizes))
+            self._segments = nn.functional.one_hot(rows, len(self.sizes)).to(dtype=like.dtype, device=like.device)
+        return self._segments
+
+    def compute(self, batch: dict, a_layers: dict, v_layers: dict, target_a_layers: dict, target_v_layers: dict,
+                target_v_prepared: list | None = None):
+        """The losses from plain tensors: ``batch`` as :meth:`_gather` makes it, layers per group
+        (``target_v_prepared``: the target critics' layers already stacked, if at hand).
 
         Returns:
-            ``(scalars, {group: |δ| (B, n_g)})`` with the scalars of :meth:`MADDPGLoss.forward`.
+            ``(scalars, {group: |δ| (B, n_g), "all": |δ| (B, N)})`` with the scalars of
+            :meth:`MADDPGLoss.forward`.
         """
-        groups = self.groups
+        groups, sizes = self.groups, self.sizes
         first = self.group_losses[groups[0]]
         v_prepared = self.bank.prepare(v_layers)
         weight = batch["weight"]
         state = batch["state"].detach()
         next_state = batch["next_state"]
+        n_batch = state.shape[0]
         actions = [batch[g]["action"].detach() for g in groups]
 
-        # parameter-free inputs: the actors' on o and o', the critics' on s and s' (one call for both)
-        actor_inputs, next_inputs, features, next_features = {}, {}, {}, {}
-        states = torch.cat((state, next_state))
-        for g in groups:
-            actor = self.actors[g]
-            obs, next_obs = batch[g]["obs"].detach(), batch[g]["next_obs"]
-            actor_inputs[g], next_inputs[g] = _split_pair(actor.inputs, obs, next_obs, actor.row_wise_pre)
-            both = self.critics[g].joint.state_features(states)
-            features[g], next_features[g] = (None, None) if both is None else both.split(state.shape[0])
+        # parameter-free inputs: the actors' on o and o', the critics' on s and s' (one call each)
+        obs = [batch[g]["obs"].detach() for g in groups]
+        next_obs = [batch[g]["next_obs"] for g in groups]
+        if self.pre_together and len({o.shape[-1] for o in obs + next_obs}) == 1:
+            x = torch.cat((torch.cat(obs, -2), torch.cat(next_obs, -2)))
+            for layer in next(iter(self.actors.values())).pre:
+                x = layer(x)
+            cur, nxt = x.split(n_batch)
+            actor_inputs, next_inputs = cur.split(sizes, -2), nxt.split(sizes, -2)
+        else:
+            pairs = [_split_pair(self.actors[g].inputs, o, o2, self.actors[g].row_wise_pre) for g, o, o2 in zip(groups, obs, next_obs)]
+            actor_inputs, next_inputs = [p[0] for p in pairs], [p[1] for p in pairs]
+        features = next_features = None
+        if self.state_joint is not None:
+            features, next_features = self.state_joint.state_features(torch.cat((state, next_state))).split(n_batch)
 
         with torch.no_grad():
             # every group's target action μ'_g(o'_g), with TD3's smoothing noise when set
             next_actions = []
-            for g in groups:
-                action = self.actors[g](next_inputs[g], target_a_layers[g])
+            for g, inputs in zip(groups, next_inputs):
+                action = self.actors[g](inputs, target_a_layers[g])
                 if first.target_noise > 0:
                     noise = (torch.randn_like(action) * first.target_noise).clamp(-first.target_noise_clip, first.target_noise_clip)
                     action = (action + noise).clamp(-1.0, 1.0)
                 next_actions.append(action)
-            next_values = self.bank(
-                {g: self.critics[g].joint.join(next_state, next_actions, next_features[g]) for g in groups},
-                self.bank.prepare(target_v_layers),
-            )
-        preds = self.bank({g: self.critics[g].joint.join(state, actions, features[g]) for g in groups}, v_prepared)
-        # the actor losses' critic inputs: the group's own action from its current actor
-        new_actions = {g: self.actors[g](actor_inputs[g], a_layers[g]) for g in groups}
-        actor_values = self.bank(
-            {
-                g: self.critics[g].joint.join(state, [new_actions[g] if h == g else a for h, a in zip(groups, actions)], features[g])
-                for g in groups
-            },
-            self.bank.detached_first(v_prepared),
-            k=1,  # the actor losses read the first critic only
-        )
+            if target_v_prepared is None:
+                target_v_prepared = self.bank.prepare(target_v_layers)
+            next_values = self.bank(_joint_input(next_state, next_actions, sizes, next_features), target_v_prepared)
+        preds = self.bank(_joint_input(state, actions, sizes, features), v_prepared)  # (B, N, K)
+        # the actor losses' critic inputs: each group's own action from its current actor
+        new_actions = [self.actors[g](inputs, a_layers[g]) for g, inputs in zip(groups, actor_inputs)]
+        own_swapped = [[new if h == i else a for h, a in enumerate(actions)] for i, new in enumerate(new_actions)]
+        actor_values = self.bank(_joint_input(state, own_swapped, sizes, features), self.bank.detached_first(v_prepared), k=1)
+
+        shape = (n_batch, state.device)
+        alive = self._per_uav(batch, "alive", shape, True)  # (B, N, 1) or None
+        # critic: (Q_i(s, a) - y_i)^2, y_i = r_i + γ^k (1 - terminated_i) min_k Q'_k(s', μ'(o'))
+        with torch.no_grad():
+            next_value = mask_dead_next_value(next_values.amin(-1, keepdim=True), self._per_uav(batch, "next_alive", shape, True))
+            target = _td0_target(first, {
+                "reward": self._per_uav(batch, "reward", shape),
+                "terminated": self._per_uav(batch, "terminated", shape),
+                "steps": self._per_uav(batch, "steps", shape, 1),
+            }, next_value)  # (B, N, 1)
+        loss_value = distance_loss(preds, target.expand_as(preds), loss_function=first.loss_function).sum(-1)  # (B, N)
+        pred0 = preds[..., 0]
+        td_error = (pred0 - target.squeeze(-1)).detach().abs()  # (B, N), |δ| of the first critic
+        if alive is not None:
+            td_error = torch.where(alive.squeeze(-1), td_error, torch.zeros_like(td_error))
+
+        # actor: -Q_i(s, a_1, ..., μ_g(o_g), ..., a_N), critic parameters detached
+        loss_actor = -actor_values[..., 0]
+        if first.actor_preact_l2 > 0:
+            motion = torch.cat([a[..., : first.n_motion] for a in new_actions], dim=-2)
+            bound = 1.0 - torch.finfo(motion.dtype).eps
+            loss_actor = loss_actor + first.actor_preact_l2 * torch.atanh(motion.clamp(-bound, bound)).pow(2).mean(-1)
+
+        # per-group masked means (masked_mean's reduction): per UAV column, then per group by one product
+        w = None
+        if weight is not None and first.use_prioritized_weights in (True, "auto"):
+            w = weight.reshape(-1, 1).expand(n_batch, self.bank.heads)
+        mask = None if alive is None else alive.squeeze(-1)
+        if mask is not None:
+            denom = mask.to(loss_value.dtype) if w is None else w * mask.to(w.dtype)
+        else:
+            denom = torch.ones_like(loss_value) if w is None else w
+        segments = self._group_matrix(loss_value)
+        floor = 1.0 if w is None else torch.finfo(denom.dtype).tiny
+        count = (denom.sum(0) @ segments).clamp_min(floor)  # (G,)
+
+        def group_means(loss: torch.Tensor) -> torch.Tensor:  # the actor and critic losses stay apart in autograd
+            if mask is not None:
+                loss = torch.where(mask, loss, torch.zeros_like(loss))
+            return ((loss * denom).sum(0) @ segments) / count
+
+        actor_means, value_means = group_means(loss_actor), group_means(loss_value)
+        pred_means = (pred0.detach().sum(0) @ segments) / (n_batch * torch.tensor(sizes, dtype=pred0.dtype, device=pred0.device))
 
         out: dict[str, torch.Tensor] = {}
-        td_errors = {}
-        for g, loss in self.group_losses.items():
-            data = batch[g]
-            alive = data["alive"]
-            pred = preds[g]  # (B, n, K)
-            w = None
-            if weight is not None and loss.use_prioritized_weights in (True, "auto"):
-                w = weight.reshape(-1, 1).expand(weight.shape[0], pred.shape[-2])
-
-            # critic: (Q_i(s, a) - y_i)^2, y_i = r_i + γ^k (1 - terminated_i) min_k Q'_k(s', μ'(o'))
-            with torch.no_grad():
-                next_value = mask_dead_next_value(next_values[g].amin(-1, keepdim=True), data["next_alive"])
-                target = _td0_target(loss, data, next_value)  # (B, n, 1)
-            loss_value = distance_loss(pred, target.expand_as(pred), loss_function=loss.loss_function).sum(-1)
-            pred0, target0 = pred[..., 0], target.squeeze(-1)
-            td_error = (pred0 - target0).detach().abs()  # (B, n), |δ| of the first critic
-            if alive is not None:
-                td_error = torch.where(alive.reshape(td_error.shape), td_error, torch.zeros_like(td_error))
-            td_errors[g] = td_error
-
-            # actor: -Q_i(s, a_1, ..., μ_g(o_g), ..., a_N), critic parameters detached
-            loss_actor = -actor_values[g][..., 0]
-            if loss.actor_preact_l2 > 0:
-                motion = new_actions[g][..., : loss.n_motion]
-                bound = 1.0 - torch.finfo(motion.dtype).eps
-                loss_actor = loss_actor + loss.actor_preact_l2 * torch.atanh(motion.clamp(-bound, bound)).pow(2).mean(-1)
-
-            out[f"loss_actor_{g}"] = masked_mean(loss_actor, alive, w)
-            out[f"loss_value_{g}"] = masked_mean(loss_value, alive, w)
-            out[f"pred_value_{g}"] = pred0.detach().mean()
-        out["loss_actor"] = sum(out[f"loss_actor_{g}"] for g in groups)
-        out["loss_value"] = sum(out[f"loss_value_{g}"] for g in groups)
+        for g, a, v, p in zip(groups, actor_means.unbind(), value_means.unbind(), pred_means.unbind()):
+            out[f"loss_actor_{g}"], out[f"loss_value_{g}"], out[f"pred_value_{g}"] = a, v, p
+        out["loss_actor"] = actor_means.sum()
+        out["loss_value"] = value_means.sum()
         out["loss"] = out["loss_actor"] + out["loss_value"]
+        td_errors = dict(zip(groups, td_error.split(sizes, dim=1)))
+        td_errors["all"] = td_error
         return out, td_errors
 
 

@@ -350,7 +350,9 @@ class MADDPGLoss(nn.Module):
             as each loss only reaches its own parameters), and diagnostics.
         """
         if self.fused_loss is not None:
-            return self.fused_loss(tensordict, params=params, td_error_reduction=self.td_error_reduction)
+            out = self.fused_loss(tensordict, params=params, td_error_reduction=self.td_error_reduction)
+            if out is not None:  # None: the groups' options differ, which the fused math does not cover
+                return out
         weight = tensordict.get("priority_weight", None)
         out = {}
         td_errors = []
@@ -404,4 +406,10 @@ class MADDPGLoss(nn.Module):
 def _leaf_pairs(target: TensorDictBase, source: TensorDictBase) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """``(target leaf, source leaf)`` for every parameter of a network and its target copy."""
     keys = list(source.keys(include_nested=True, leaves_only=True))
-    return [(target.get(k).data, source.get(k).data) for k in keys]
+    # the target leaves themselves (not .data aliases): the fused loss may re-seat them into its
+    # stacked critic storage, which an alias taken earlier would not follow
+    return [(_no_grad_leaf(target.get(k)), source.get(k).data) for k in keys]
+
+
+def _no_grad_leaf(t: torch.Tensor) -> torch.Tensor:
+    return t.data if t.requires_grad else t

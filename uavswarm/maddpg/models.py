@@ -174,7 +174,12 @@ class BatchedMultiAgentMLP(MultiAgentMLP):
             linear = lambda h, w, b: torch.baddbmm(b.unsqueeze(-2), h, w.transpose(-1, -2))  # noqa: E731
         it = iter(layers)
         for step in self._steps:
-            h = linear(h, *next(it)) if isinstance(step, str) else step(h)
+            if isinstance(step, str):
+                h = linear(h, *next(it))
+            elif type(step) is nn.ReLU and not step.inplace:  # the module's call overhead is most of its cost
+                h = torch.relu(h)
+            else:
+                h = step(h)
         if self.share_params:
             return h
         return h.transpose(0, 1).reshape(*x.shape[:-2], x.shape[-2], h.shape[-1])

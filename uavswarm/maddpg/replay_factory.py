@@ -21,7 +21,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDictBase, is_tensor_collection
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import PrioritizedSampler, RandomSampler, RoundRobinWriter
 
@@ -29,7 +29,7 @@ from uavswarm.maddpg.config import ReplayConfig
 from uavswarm.maddpg.nstep import STEPS_KEY, n_step_transitions
 
 __all__ = ["make_replay_buffer", "add_team_reward", "transition_keys", "stored_transitions", "TEAM_REWARD_KEY",
-           "PRIORITY_KEY"]
+           "PRIORITY_KEY", "ReplayStorage"]
 
 #: Reward the Reward-TD sampler ranks (eq. 22): the team's summed reward of the transition.
 TEAM_REWARD_KEY = ("next", "team_reward")
@@ -117,6 +117,36 @@ def add_team_reward(data: TensorDictBase, groups: Sequence[str] | None = None) -
     return data
 
 
+class ReplayStorage(LazyTensorStorage):
+    """TorchRL's ``LazyTensorStorage``, reading a minibatch with one index while it fills up.
+
+    Before the storage is full, ``LazyTensorStorage.get`` first slices every leaf to the
+    written length and then indexes the slice: two passes over a nested tensordict per
+    minibatch. Non-negative integer indices (what every sampler draws) address the same items
+    in the unsliced storage, so on CPU this class indexes it directly; every other index, and
+    every other method, is the parent's.
+
+    Args:
+        *args, **kwargs: those of ``LazyTensorStorage``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> storage = ReplayStorage(100)
+        >>> storage.set(torch.arange(10), TensorDict({"x": torch.arange(10.0)}, [10]))
+        >>> storage.get(torch.tensor([3, 7]))["x"].tolist()
+        [3.0, 7.0]
+    """
+
+    def get(self, index):
+        if (
+            isinstance(index, torch.Tensor) and not index.is_floating_point() and index.dtype is not torch.bool
+            and index.device.type == "cpu" and self.initialized and not self._is_full
+            and is_tensor_collection(self._storage) and index.numel() > 0 and int(index.min()) >= 0
+        ):
+            return self._storage[index]
+        return super().get(index)
+
+
 def make_replay_buffer(
     cfg: ReplayConfig,
     *,
@@ -141,7 +171,7 @@ def make_replay_buffer(
         >>> type(rb.sampler).__name__
         'PrioritizedSampler'
     """
-    storage = LazyTensorStorage(cfg.capacity, device=device)
+    storage = ReplayStorage(cfg.capacity, device=device)
     if cfg.sampler == "uniform":
         rb = TensorDictReplayBuffer(
             storage=storage, sampler=RandomSampler(), writer=RoundRobinWriter(), batch_size=batch_size,
