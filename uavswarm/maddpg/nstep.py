@@ -60,34 +60,30 @@ def n_step_transitions(batch: TensorDictBase, n: int, gamma: float, groups: Sequ
         raise ValueError(f"n_step_transitions needs a batch of shape (envs, T), got {tuple(batch.shape)}")
     e, t_len = batch.shape
     nxt = batch.get("next")
+    device = batch.device if batch.device is not None else nxt.get("done").device
     done = nxt.get("done").reshape(e, t_len)
-    out_next = nxt.clone()
+    time = torch.arange(t_len, device=device)
+    # k of row t: n steps, cut after the first done at or after t and at the end of the batch
+    first_done = torch.where(done, time, t_len).flip(1).cummin(1).values.flip(1)  # (E, T)
+    steps = torch.minimum(torch.minimum(first_done - time + 1, t_len - time), torch.tensor(n, device=device))
+    last = time + steps - 1  # the step whose "next" entries row t takes
+    rows = torch.arange(e, device=device).unsqueeze(1)
     reward_keys = [(g, "reward") for g in groups]
-    other_keys = [k for k in nxt.keys(include_nested=True, leaves_only=True)
-                  if (k if isinstance(k, tuple) else (k,)) not in reward_keys]
-    steps = torch.ones((e, t_len), dtype=torch.long, device=batch.device)
-    extends = torch.ones((e, t_len), dtype=torch.bool, device=batch.device)
-    for j in range(1, min(n, t_len)):
-        span = t_len - j
-        # row t reaches step t + j if it reached t + j - 1 and that step did not end its episode
-        step = extends[:, :span] & ~done[:, j - 1 : t_len - 1]
-        extends = torch.zeros_like(extends)
-        extends[:, :span] = step
-        for key in reward_keys:
-            acc, r = out_next.get(key), nxt.get(key)
-            acc[:, :span] += torch.where(_expand(step, r), (gamma**j) * r[:, j:], 0.0)
-        for key in other_keys:
-            dst, src = out_next.get(key), nxt.get(key)
-            dst[:, :span] = torch.where(_expand(step, src), src[:, j:], dst[:, :span])
-        steps = steps + extends.long()
+    # discounted k-step rewards: one (T, T) weight matrix per battle, γ^(s - t) for t <= s <= last(t)
+    offset = time.view(1, 1, t_len) - time.view(1, t_len, 1)  # s - t
+    inside = (offset >= 0) & (time.view(1, 1, t_len) <= last.unsqueeze(-1))
+    discount = torch.tensor(gamma, dtype=torch.float64, device=device) ** offset.clamp_min(0).double()
+    out_next = nxt.clone(False)  # new structure, shared leaves; every leaf is replaced below
+    for key in nxt.keys(include_nested=True, leaves_only=True):
+        src = nxt.get(key)
+        if (key if isinstance(key, tuple) else (key,)) in reward_keys:
+            weights = torch.where(inside, discount, 0.0).to(src.dtype)
+            out_next.set(key, torch.bmm(weights, src.reshape(e, t_len, -1)).reshape(src.shape))
+        else:
+            out_next.set(key, src[rows, last])
     out = batch.clone(False)  # new structure, shared leaves; "next" is replaced below
     out.set("next", out_next)
     for g in groups:  # one k per UAV: the estimator raises γ to it in the reward's shape
         n_agents = nxt.get((g, "reward")).shape[2]
         out.set((g, STEPS_KEY), steps.view(e, t_len, 1, 1).expand(e, t_len, n_agents, 1).clone())
     return out
-
-
-def _expand(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    """``(E, S)`` mask viewed to broadcast over the trailing dimensions of ``like``."""
-    return mask.view(*mask.shape, *([1] * (like.ndim - 2)))
