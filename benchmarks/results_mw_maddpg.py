@@ -1,33 +1,38 @@
-"""Benchmark: the paper's main comparison (Table 4) — MW-MADDPG vs MAML-MADDPG vs MADDPG.
+"""Benchmark: the paper's main comparison (Table 4) over five arms and at least five seeds.
 
-Runs ``examples/mw_maddpg.py`` at a chosen budget over at least three seeds and writes a
-Markdown report: per method, test-1 / test-2 success rate and reward after the same adaptation
-budget (plus every other Table 4 metric, the cold start and the training scenarios), the
-paper's figures beside them, and the run time. The claim under test (paper §5.2, Table 4):
-MW-MADDPG ≥ MAML-MADDPG ≫ MADDPG on the test scenarios (78.76 / 75.48 % vs 13.88 / 15.55 %).
+Runs the main job (``examples/mw_maddpg.py``) once per (arm, seed) — MW-MADDPG, MAML-MADDPG,
+MADDPG on train-1 + train-2, domain-randomized MADDPG and from scratch, all on one learner — as
+``--jobs`` parallel worker processes, then aggregates every finished unit into one report: per arm
+and test scenario the success and reward after adaptation, the cold start, adaptation frames and
+wall minutes to 50 % / 80 % success, mean ± 95 % confidence interval over the seeds (Student t),
+Welch's t-test of MW-MADDPG against each other arm, the paper's Table 4 beside. The claim under
+test (paper §5.2, Table 4): MW-MADDPG ≥ MAML-MADDPG ≫ MADDPG on the test scenarios
+(78.76 / 75.48 % vs 13.88 / 15.55 %); the report gives the ordering whichever way it falls.
 
-    python benchmarks/results_mw_maddpg.py                       # budget "medium", seeds 0 1 2
-    python benchmarks/results_mw_maddpg.py --budget small --seeds 0 1 2 3 4
-    python benchmarks/results_mw_maddpg.py --iterations 80 --adapt-frames 65536
-    python benchmarks/results_mw_maddpg.py --budget large --options ego --jobs 3   # the ~2 h run
+    python benchmarks/results_mw_maddpg.py                      # budget "bench", seeds 0-4, every arm, 2 jobs
+    python benchmarks/results_mw_maddpg.py --resume             # continue: only the (arm, seed) units not done
+    python benchmarks/results_mw_maddpg.py --budget small --seeds 0 1 2 --arms mw-maddpg scratch
 
-``--jobs N`` runs the seeds as N parallel processes of the main job (one torch thread each, each
-writing its finished (method, seed) results into the shared ``--output-dir``, logs in
-``<output-dir>/worker-seed<S>.log``), then aggregates them with ``--resume``; the header's CPU
-time then sums the workers'. A killed benchmark resumes where it stopped with ``--resume``.
+Each finished (arm, seed) unit is written atomically to ``<output-dir>/results/<arm>-seed<S>.json``
+by its worker (log: ``<output-dir>/worker-<arm>-seed<S>.log``), so an interrupted benchmark loses
+no finished unit; ``--resume`` skips those and lets an interrupted meta-training continue from its
+latest checkpoint. Progress goes to stdout, one line per unit started and finished, with the
+elapsed time and an estimate of the rest.
 
-Expected run time (measured on the 2-core development machine, one torch thread): ``small``
-≈ 2.5 min of CPU per seed, ``medium`` ≈ 7.5 min of CPU per seed, ``large`` ≈ 43 min of CPU per seed
-(``--options ego``, ``--jobs 3``: 66 min wall, 128 min CPU for 3 seeds); the wall time was 1.4–1.8×
-that while the machine was shared (``medium``, 3 seeds: 39 min wall, 22 min CPU). Both figures
-go into the report's header line. Any option of the main job
-(``--help`` there) can be given after ``--``, e.g. ``-- --device cuda``.
+Sizing (``--budget bench``): 60 meta-iterations × 8 meta steps on K = 2 training scenarios × 16
+battles (576,000 meta-training frames; the MADDPG arms the same number on their scenarios) and
+131,072 adaptation frames on each of test-1 and test-2, 64 evaluation battles every 16
+collections: about 19 CPU-minutes per pre-trained arm and seed and 8 for ``scratch``, i.e. about
+3.5 hours of wall time for five seeds of the five arms on two cores with ``--jobs 2`` (estimated
+from the rates of the default run, see ``docs/meta.md``).
+Any option of the main job (``--help`` there) can be given after ``--``, e.g. ``-- --adapt-gate``.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
 import resource
 import subprocess
 import sys
@@ -35,60 +40,110 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+ARMS = ("mw-maddpg", "maml-maddpg", "maddpg", "dr-maddpg", "scratch")
 
 
 def _example():
     spec = importlib.util.spec_from_file_location("mw_maddpg_example", ROOT / "examples" / "mw_maddpg.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
     spec.loader.exec_module(module)
     return module
 
 
-def _run_workers(base: list[str], seeds: list[int], jobs: int, out: Path) -> None:
-    """Runs one main-job process per seed (``base`` options + ``--seeds S``), at most ``jobs`` at a
-    time; any failure stops the benchmark."""
+def unit_file(out: Path, arm: str, seed: int) -> Path:
+    """Where the main job stores the finished (arm, seed) unit."""
+    return out / "results" / f"{arm}-seed{seed}.json"
+
+
+def _fmt(seconds: float) -> str:
+    return f"{seconds / 60:.1f} min"
+
+
+def run_units(base: list[str], plan: list[tuple[str, int]], jobs: int, out: Path, *, resume: bool) -> dict:
+    """Run one main-job process per (arm, seed) of ``plan``, at most ``jobs`` at a time.
+
+    With ``resume`` the units already stored are skipped and the workers get ``--resume``.
+    Any failure stops the benchmark (the units finished so far stay stored).
+
+    Returns:
+        ``{"done": units run now, "skipped": units found stored, "seconds": {(arm, seed): wall s}}``.
+    """
     out.mkdir(parents=True, exist_ok=True)
-    pending, running = list(seeds), []
+    todo = [(a, s) for a, s in plan if not (resume and unit_file(out, a, s).is_file())]
+    skipped = len(plan) - len(todo)
+    if skipped:
+        print(f"resume: {skipped} of {len(plan)} units already done, {len(todo)} to run", flush=True)
+    t_start, seconds = time.perf_counter(), {}
+    pending, running = list(todo), []
     while pending or running:
         while pending and len(running) < jobs:
-            seed = pending.pop(0)
-            log = open(out / f"worker-seed{seed}.log", "w")
-            cmd = [sys.executable, str(ROOT / "examples" / "mw_maddpg.py"), *base, "--seeds", str(seed),
-                   "--no-gif", "--no-references", "--no-progress"]
-            running.append((seed, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log))
-            print(f"worker seed {seed} started (log {log.name})", flush=True)
-        time.sleep(2.0)
+            arm, seed = pending.pop(0)
+            log = open(out / f"worker-{arm}-seed{seed}.log", "w")
+            cmd = [sys.executable, str(ROOT / "examples" / "mw_maddpg.py"), *base, "--methods", arm,
+                   "--seeds", str(seed), "--no-gif", "--no-references", "--no-progress", "--no-report"]
+            if resume:
+                cmd.append("--resume")
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+            running.append((arm, seed, proc, log, time.perf_counter()))
+            print(f"started {arm} seed {seed} (log {Path(log.name).name})", flush=True)
+        time.sleep(1.0)
         for item in list(running):
-            seed, proc, log = item
+            arm, seed, proc, log, t0 = item
             if proc.poll() is None:
                 continue
             running.remove(item)
             log.close()
             if proc.returncode != 0:
-                for _, other, _ in running:
+                for *_, other, other_log, _ in running:
                     other.terminate()
-                raise SystemExit(f"error: worker seed {seed} failed (rc {proc.returncode}); see {log.name}")
-            print(f"worker seed {seed} done", flush=True)
+                    other.wait()
+                    other_log.close()
+                raise SystemExit(f"error: {arm} seed {seed} failed (rc {proc.returncode}); see {log.name}")
+            seconds[(arm, seed)] = time.perf_counter() - t0
+            done = len(seconds)
+            elapsed = time.perf_counter() - t_start
+            left = len(todo) - done
+            eta = elapsed / done * left if done else float("nan")
+            print(f"[{done + skipped}/{len(plan)}] {arm} seed {seed} done in {_fmt(seconds[(arm, seed)])}; "
+                  f"elapsed {_fmt(elapsed)}, about {_fmt(eta)} left", flush=True)
+    return {"done": len(seconds), "skipped": skipped, "seconds": seconds}
 
 
 def main(argv: list[str] | None = None) -> Path:
+    """Run the benchmark; returns the report's path.
+
+    Args:
+        argv: command-line arguments (``None``: ``sys.argv[1:]``).
+
+    Examples:
+        >>> # main(["--budget", "test", "--seeds", "0", "1", "2", "--output-dir", "/tmp/b"])
+    """
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--budget", default="medium", help="budget of the main job (test, small, medium, large, recipe)")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds (at least three)")
+    p.add_argument("--budget", default="bench", help="budget of the main job (test, small, bench, medium, large, recipe)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="seeds (at least three)")
+    p.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS, metavar="ARM",
+                   help=f"arms to run, any of {', '.join(ARMS)}")
     p.add_argument("--iterations", type=int, default=None, help="meta-training iterations (overrides the budget)")
     p.add_argument("--adapt-frames", type=int, default=None, help="adaptation frames per test scenario")
     p.add_argument("--output-dir", default=str(ROOT / "runs" / "bench_mw_maddpg"), help="run folder")
     p.add_argument("--report", default=None, help="Markdown report path (default <output-dir>/BENCHMARK.md)")
-    p.add_argument("--options", default=None, choices=["paper", "ego"],
-                   help="recipe set of the main job (unset: its default, paper)")
-    p.add_argument("--jobs", type=int, default=1, help="parallel worker processes, one seed each")
-    p.add_argument("--resume", action="store_true", help="reuse finished runs of --output-dir")
+    p.add_argument("--options", default=None, choices=["default", "paper", "ego"],
+                   help="recipe set of the main job (unset: its default, default)")
+    p.add_argument("--jobs", type=int, default=2, help="parallel worker processes, one (arm, seed) unit each")
+    p.add_argument("--resume", action="store_true",
+                   help="continue: run only the (arm, seed) units not stored in --output-dir yet")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="further options for examples/mw_maddpg.py, after --")
     args = p.parse_args(argv)
     if len(args.seeds) < 3:
-        p.error(f"--seeds {args.seeds}: the benchmark needs at least three seeds")
+        p.error(f"--seeds {args.seeds}: the benchmark needs at least three seeds (five for the report's claims)")
+    if len(set(args.seeds)) != len(args.seeds):
+        p.error(f"--seeds {args.seeds} repeats a seed")
     if args.jobs < 1:
         p.error(f"--jobs={args.jobs} must be >= 1")
+    example = _example()
+    if args.budget not in example.BUDGETS:
+        p.error(f"--budget={args.budget!r} is not one of {', '.join(example.BUDGETS)}")
     forwarded = ["--budget", args.budget, "--output-dir", args.output_dir]
     if args.iterations is not None:
         forwarded += ["--iterations", str(args.iterations)]
@@ -96,44 +151,41 @@ def main(argv: list[str] | None = None) -> Path:
         forwarded += ["--adapt-frames", str(args.adapt_frames)]
     if args.options is not None:
         forwarded += ["--options", args.options]
-    if args.resume:
-        forwarded.append("--resume")
-    rest = [a for a in args.rest if a != "--"]
-    forwarded += rest
+    forwarded += [a for a in args.rest if a != "--"]
+    example.parse_args(forwarded)  # a bad forwarded option fails here, before any worker starts
 
     t0 = time.perf_counter()
-    if args.jobs > 1:
-        _run_workers(forwarded, args.seeds, args.jobs, Path(args.output_dir))
-        forwarded = forwarded + (["--resume"] if "--resume" not in forwarded else [])
-    result = _example().main(forwarded + ["--seeds", *map(str, args.seeds)])
+    out = Path(args.output_dir)
+    plan = [(arm, seed) for seed in args.seeds for arm in ARMS if arm in args.arms]
+    ran = run_units(forwarded, plan, args.jobs, out, resume=args.resume)
+    print("aggregating every unit ...", flush=True)
+    result = example.main(forwarded + ["--resume", "--no-gif", "--no-progress", "--methods", *args.arms,
+                                       "--seeds", *map(str, args.seeds)])
     wall = time.perf_counter() - t0
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
-    result["cpu_seconds"] += children.ru_utime + children.ru_stime
+    cpu = result["cpu_seconds"] + children.ru_utime + children.ru_stime
     command = "python benchmarks/results_mw_maddpg.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    report = Path(args.report) if args.report else Path(args.output_dir) / "BENCHMARK.md"
-    agg = result["aggregate"]["after"]
-    summary = ["| method | test-1 success % | test-1 reward | test-2 success % | test-2 reward |", "|---|---|---|---|---|"]
-    for method in ("mw-maddpg", "maml-maddpg", "maddpg"):
-        cells = []
-        for scenario in ("test-1", "test-2"):
-            row = agg.get(scenario, {}).get(method)
-            cells += ["—", "—"] if row is None else [
-                f"{row['success_rate'][0]:.2f} ± {row['success_rate'][1]:.2f}", f"{row['reward'][0]:.2f} ± {row['reward'][1]:.2f}"
-            ]
-        summary.append(f"| {method} | " + " | ".join(cells) + " |")
+    units = result["units"]
+    unit_minutes = sum(u["pretrain_seconds"] + u["meta_test_seconds"] for u in units) / 60
+    report = Path(args.report) if args.report else out / "BENCHMARK.md"
     text = "\n".join([
-        "# Benchmark: MW-MADDPG vs MAML-MADDPG vs MADDPG",
+        "# Benchmark: MW-MADDPG against MAML-MADDPG, MADDPG, domain-randomized MADDPG and from scratch",
         "",
-        f"Command: `{command}` — wall time {wall / 60:.1f} min (process CPU {result['cpu_seconds'] / 60:.1f} min).",
+        f"Command: `{command}` — wall time of this call {wall / 60:.1f} min (process CPU {cpu / 60:.1f} min, workers "
+        f"included); {ran['done']} units run now, {ran['skipped']} reused; the {len(units)} units took "
+        f"{unit_minutes:.1f} min of wall time in all ({unit_minutes / max(len(units), 1):.1f} min per unit, "
+        f"{args.jobs} at a time).",
         "",
         "Paper (Table 4, test-1 / test-2 success): MW-MADDPG 78.76 / 75.48 %, MADDPG 13.88 / 15.55 %.",
-        "",
-        *summary,
         "",
         result["table"],
     ])
     report.parent.mkdir(parents=True, exist_ok=True)
-    report.write_text(text)
+    tmp = report.with_suffix(".tmp")
+    tmp.write_text(text)
+    tmp.replace(report)
+    (out / "benchmark.json").write_text(json.dumps({"command": command, "wall_seconds": wall, "cpu_seconds": cpu,
+                                                   "units_run": ran["done"], "units_reused": ran["skipped"]}))
     print(f"\nwrote {report}")
     return report
 
