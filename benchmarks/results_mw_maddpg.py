@@ -40,6 +40,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run from a checkout without installing
+    sys.path.insert(0, str(ROOT))
 ARMS = ("mw-maddpg", "maml-maddpg", "maddpg", "dr-maddpg", "scratch")
 
 
@@ -152,7 +154,7 @@ def main(argv: list[str] | None = None) -> Path:
     if args.options is not None:
         forwarded += ["--options", args.options]
     forwarded += [a for a in args.rest if a != "--"]
-    example.parse_args(forwarded)  # a bad forwarded option fails here, before any worker starts
+    example.load_base_recipes(example.parse_args(forwarded))  # bad options or recipes fail here, before any worker
 
     t0 = time.perf_counter()
     out = Path(args.output_dir)
@@ -191,4 +193,6 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 if __name__ == "__main__":
-    main()
+    from uavswarm.config import run_main
+
+    sys.exit(run_main(main))

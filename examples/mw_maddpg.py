@@ -523,13 +523,13 @@ def write_gif(policy, args: argparse.Namespace, out: Path, seed: int, max_steps:
 
 
 # ---------------------------------------------------------------------------- main
-def main(argv: list[str] | None = None) -> dict:
-    """Run the comparison; returns ``{"table": markdown, "aggregate": ..., "files": [...], "seconds": s}``."""
-    args = parse_args(argv)
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
-    torch.set_num_threads(args.threads)
-    out = Path(args.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
+def load_base_recipes(args: argparse.Namespace) -> dict:
+    """The three recipes of the run, with one learner for every arm (the MADDPG recipe's tables).
+
+    Raises:
+        ConfigError: a bad recipe, a MW recipe with uniform weights, a MAML recipe without, or
+            ``--adapt-gate`` with a MADDPG recipe that has no gate (one line, before any work).
+    """
     try:
         base = {"maddpg": load_recipe(args.recipe_maddpg)}
         # one learner for every arm: the MADDPG recipe's [maddpg], [network], [exploration], [replay]
@@ -544,12 +544,23 @@ def main(argv: list[str] | None = None) -> dict:
                         gate_seed=train.eval_seed if train.eval_seed is not None else 2026)
             for m in ("mw-maddpg", "maml-maddpg"):
                 base[m] = base[m].replace(meta_test=base[m].meta_test.replace(**gate))
-    except ConfigError as err:
-        raise SystemExit(f"error: {err}") from None
+    except ConfigError as err:  # run_main prints it in one line and exits with status 2
+        raise ConfigError(str(err).splitlines()[0]) from None
     if base["mw-maddpg"].method != "mw-maddpg":
-        raise SystemExit(f"error: --recipe-mw {args.recipe_mw} has meta.weighting='uniform' (that is MAML-MADDPG)")
+        raise ConfigError(f"--recipe-mw {args.recipe_mw} has meta.weighting='uniform' (that is MAML-MADDPG)")
     if base["maml-maddpg"].method != "maml-maddpg":
-        raise SystemExit(f"error: --recipe-maml {args.recipe_maml} must set meta.weighting = 'uniform'")
+        raise ConfigError(f"--recipe-maml {args.recipe_maml} must set meta.weighting = 'uniform'")
+    return base
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Run the comparison; returns ``{"table": markdown, "aggregate": ..., "files": [...], "seconds": s}``."""
+    args = parse_args(argv)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    torch.set_num_threads(args.threads)
+    out = Path(args.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    base = load_base_recipes(args)
     recipes = {
         "mw-maddpg": lambda s: scaled_meta_recipe(base["mw-maddpg"], args, s),
         "maml-maddpg": lambda s: scaled_meta_recipe(base["maml-maddpg"], args, s),

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from uavswarm.config import ConfigError
 from tests.scripts import ROOT, load_script
 
 
@@ -117,11 +118,21 @@ def test_bad_options_fail_with_one_line_errors(example, tmp_path, capsys):
     assert "--adapt-frames=-5 must be >= 0" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
     bad.write_text("[meta]\nweighting = 'sometimes'\n")
-    with pytest.raises(SystemExit, match="weighting='sometimes' is not one of"):
+    with pytest.raises(ConfigError, match="weighting='sometimes' is not one of"):
         example.main(["--recipe-mw", str(bad), "--output-dir", str(tmp_path / "x"), "--budget", "test"])
-    with pytest.raises(SystemExit, match="must set meta.weighting = 'uniform'"):
+    with pytest.raises(ConfigError, match="must set meta.weighting = 'uniform'"):
         example.main(["--recipe-maml", str(ROOT / "recipes" / "mw_maddpg.toml"),
                       "--output-dir", str(tmp_path / "y"), "--budget", "test"])
+    with pytest.raises(ConfigError, match="--adapt-gate: .*maddpg_rper_forget.toml has no policy gate"):
+        example.main(["--options", "paper", "--adapt-gate", "--output-dir", str(tmp_path / "z"), "--budget", "test"])
+    # from the command line: one line on stderr, exit status 2
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, str(ROOT / "examples" / "mw_maddpg.py"), "--recipe-mw", str(bad),
+                           "--output-dir", str(tmp_path / "w"), "--budget", "test"], capture_output=True, text=True)
+    assert done.returncode == 2 and "\n" not in done.stderr.strip(), done.stderr
+    assert "error:" in done.stderr and "weighting='sometimes'" in done.stderr
 
 
 def test_options_select_the_recipe_set_and_recipe_flags_override_it(example):
