@@ -268,3 +268,16 @@ def test_target_critics_are_seated_in_the_stacked_bank():
         learner.update(rich_batch(seed=2))  # each soft update moves the stack
     assert not torch.equal(before, stacked[0][0])
     assert_same(*both_paths(learner, rich_batch(seed=3)))
+
+
+def test_straight_through_head_without_gradient_is_the_same_function():
+    """Under no_grad (targets, collection, evaluation) the head skips the softmax its forward
+    value never depends on: bit for bit the output with autograd on."""
+    from uavswarm.maddpg.models import MotionTargetHead
+
+    head = MotionTargetHead(2)
+    x = torch.randn(500, 3, 8, generator=torch.Generator().manual_seed(0)) * 3
+    with torch.no_grad():
+        fast = head(x)
+    slow = head(x.clone().requires_grad_(True))
+    assert slow.requires_grad and torch.equal(fast, slow.detach())

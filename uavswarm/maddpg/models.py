@@ -254,8 +254,11 @@ class MotionTargetHead(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         motion, logits = x[..., : self.n_motion], x[..., self.n_motion :]
+        hard = nn.functional.one_hot(logits.argmax(-1), logits.shape[-1]).to(x.dtype)
+        if not (torch.is_grad_enabled() and x.requires_grad):
+            # no gradient to carry: soft - soft.detach() is exactly 0 for finite logits
+            return torch.cat((torch.tanh(motion), 2 * hard - 1), dim=-1)
         soft = torch.softmax(logits, dim=-1)
-        hard = nn.functional.one_hot(logits.argmax(-1), logits.shape[-1]).to(soft.dtype)
         return torch.cat((torch.tanh(motion), 2 * (hard + (soft - soft.detach())) - 1), dim=-1)
 
 
