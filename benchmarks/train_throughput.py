@@ -20,9 +20,9 @@ out, they are evaluation, not training) and the paper's recipe
 
 One *update* is one gradient step of every group's actor and critic (+ target update),
 including the minibatch draw and the priority update. The loops are run interleaved,
-iteration by iteration, so that load from other processes on a shared machine hits all
-alike. Reported: env frames per second of collection, updates per second of training,
-end-to-end frames per second of whole iterations, and both ratios against the tutorial
+iteration by iteration and, within an iteration's training, a few updates at a time
+(``--chunk``), so that load from other processes on a shared machine hits all alike.
+Reported: env frames per second of collection, updates per second of training, end-to-end frames per second of whole iterations, and both ratios against the tutorial
 loop. A second table gives updates/s and samples/s of the default recipe at larger
 minibatches (``--minibatches``), against the tutorial loop at the same minibatch.
 
@@ -160,25 +160,37 @@ def bench_recipe(path: str, args) -> RecipeConfig:
 CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
 
 
-def run_interleaved(loops: dict, iterations: int, steps: int, label: str = "", clock: str = "wall") -> dict:
+def run_interleaved(loops: dict, iterations: int, steps: int, label: str = "", clock: str = "wall", chunk: int = 4) -> dict:
     """Median collect and train seconds per loop over ``iterations`` rounds (after 2 warm-up ones).
 
+    Every round collects one batch with each loop in turn, then trains each loop ``steps``
+    updates, ``chunk`` updates at a time in turn (loop A 4 updates, loop B 4, ..., then A
+    again), so that a slower or faster stretch of the machine (other processes, a virtual
+    CPU's neighbours) falls on all loops alike instead of on whichever ran in it.
     ``clock="cpu"`` times the process's CPU seconds instead of wall seconds: on a machine
     shared with other work it leaves out the time spent waiting for a core.
     """
     now = CLOCKS[clock]
     stats = {k: {"collect": [], "train": [], "frames": 0} for k in loops}
     for it in range(iterations + 2):
+        collect, train, frames = {}, dict.fromkeys(loops, 0.0), {}
         for name, loop in loops.items():
             t0 = now()
-            frames = loop.collect()
-            t1 = now()
-            loop.train(steps)
-            t2 = now()
-            if it >= 2:
-                stats[name]["collect"].append(t1 - t0)
-                stats[name]["train"].append(t2 - t1)
-                stats[name]["frames"] = frames
+            frames[name] = loop.collect()
+            collect[name] = now() - t0
+        done = 0
+        while done < steps:
+            n = min(chunk, steps - done)
+            for name, loop in loops.items():
+                t0 = now()
+                loop.train(n)
+                train[name] += now() - t0
+            done += n
+        if it >= 2:
+            for name in loops:
+                stats[name]["collect"].append(collect[name])
+                stats[name]["train"].append(train[name])
+                stats[name]["frames"] = frames[name]
         print(f"{label}iteration {it + 1}/{iterations + 2}", file=sys.stderr, flush=True)
     return {name: (s["frames"], statistics.median(s["collect"]), statistics.median(s["train"])) for name, s in stats.items()}
 
@@ -194,10 +206,12 @@ def main(argv=None) -> int:
     p.add_argument("--updates", type=int, default=None, help="gradient steps per collection (default: the recipes')")
     p.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
                    help="wall seconds (default) or the process's CPU seconds (for a machine shared with other work)")
+    p.add_argument("--chunk", type=int, default=4,
+                   help="updates each loop runs before the next loop's turn (default 4; see run_interleaved)")
     p.add_argument("--minibatches", type=int, nargs="*", default=[32, 256, 1024],
                    help="minibatch sizes of the second table (default 32 256 1024; none: skip it)")
     args = p.parse_args(argv)
-    for name in ("iterations", "num_envs", "threads", "frames_per_batch", "updates"):
+    for name in ("iterations", "num_envs", "threads", "frames_per_batch", "updates", "chunk"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if any(m < 1 for m in args.minibatches):
@@ -213,7 +227,7 @@ def main(argv=None) -> int:
         "ours, paper recipe (fused)": OursLoop(paper),
         "ours, paper recipe (reference path)": OursLoop(paper, fused=False),
     }
-    rows = run_interleaved(loops, args.iterations, steps, clock=args.clock)
+    rows = run_interleaved(loops, args.iterations, steps, clock=args.clock, chunk=args.chunk)
     ref_frames, ref_c, ref_t = rows[REFERENCE]
     print(f"\nSwarmEnv {args.scenario}, {args.num_envs} battles, {default.train.frames_per_batch} frames/batch, "
           f"minibatch {default.maddpg.minibatch_size}, {steps} updates/batch, hidden {list(default.network.hidden)}, "
@@ -232,7 +246,8 @@ def main(argv=None) -> int:
         for mb in args.minibatches:
             recipe = default.replace(maddpg=default.maddpg.replace(minibatch_size=mb))
             pair = {REFERENCE: TutorialMADDPG(recipe, args.scenario, args.seed), "ours": OursLoop(recipe)}
-            res = run_interleaved(pair, max(2, args.iterations // 2), steps, label=f"minibatch {mb}: ", clock=args.clock)
+            res = run_interleaved(pair, max(2, args.iterations // 2), steps, label=f"minibatch {mb}: ", clock=args.clock,
+                                  chunk=args.chunk)
             ours_ups, ref_ups = steps / res["ours"][2], steps / res[REFERENCE][2]
             print(f"| {mb} | {ours_ups:,.1f} | {ours_ups * mb:,.0f} | {ref_ups:,.1f} | {ref_ups * mb:,.0f} | {ours_ups / ref_ups:.2f} |")
     return 0

@@ -32,9 +32,11 @@ def test_interleaved_medians_and_bad_settings():
         def train(self, steps):
             calls.append(("train", self.name, steps))
 
-    rows = bench.run_interleaved({"a": Loop("a"), "b": Loop("b")}, iterations=2, steps=3)
-    assert calls[:4] == [("collect", "a"), ("train", "a", 3), ("collect", "b"), ("train", "b", 3)]
-    assert len(calls) == 2 * 2 * (2 + 2) and set(rows) == {"a", "b"} and rows["a"][0] == 10
-    for bad in (["--iterations", "0"], ["--minibatches", "0"], ["--updates", "0"], ["--clock", "gpu"]):
+    rows = bench.run_interleaved({"a": Loop("a"), "b": Loop("b")}, iterations=2, steps=5, chunk=2)
+    # per round: both collect, then the 5 updates in turns of 2, 2 and 1
+    assert calls[:8] == [("collect", "a"), ("collect", "b"), ("train", "a", 2), ("train", "b", 2),
+                         ("train", "a", 2), ("train", "b", 2), ("train", "a", 1), ("train", "b", 1)]
+    assert len(calls) == (2 + 2) * 8 and set(rows) == {"a", "b"} and rows["a"][0] == 10
+    for bad in (["--iterations", "0"], ["--minibatches", "0"], ["--updates", "0"], ["--clock", "gpu"], ["--chunk", "0"]):
         with pytest.raises(SystemExit):
             bench.main(bad)
