@@ -3,7 +3,7 @@
 Layers, bottom up: :mod:`~uavswarm.maddpg.config` (typed Table 3 configs),
 :mod:`~uavswarm.maddpg.models` (per-group actors, centralized critics),
 :mod:`~uavswarm.maddpg.losses` (``DDPGLoss`` per group with joint-action targets),
-:mod:`~uavswarm.maddpg.exploration` (OU noise), :mod:`~uavswarm.maddpg.learner` (optimisers,
+:mod:`~uavswarm.maddpg.exploration` (OU noise, the joint policy), :mod:`~uavswarm.maddpg.learner` (optimisers,
 target updates, functional loss), :mod:`~uavswarm.maddpg.replay_factory` (the four replay
 arms), :mod:`~uavswarm.maddpg.trainer` (collector loop, logging, checkpoints) and
 :mod:`~uavswarm.maddpg.evaluation` (Table 4 metrics, random and scripted baselines).
@@ -25,6 +25,7 @@ from uavswarm.maddpg.evaluation import (
     random_policy,
     scripted_policy_module,
 )
+from uavswarm.maddpg.exploration import JointPolicy
 from uavswarm.maddpg.learner import MADDPGLearner
 from uavswarm.maddpg.losses import MADDPGGroupLoss, MADDPGLoss
 from uavswarm.maddpg.models import GroupSpec, build_actor, build_critic
@@ -34,6 +35,7 @@ __all__ = [
     "EvalResult",
     "ExplorationConfig",
     "GroupSpec",
+    "JointPolicy",
     "LoggerConfig",
     "MADDPGConfig",
     "MADDPGGroupLoss",
