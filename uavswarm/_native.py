@@ -1,8 +1,9 @@
 """Optional C kernels of the package: compiled on first use with the system compiler and cached.
 
-Two parts of uavswarm have a C twin of a PyTorch reference, bit for bit the same results: the
-observations (:mod:`uavswarm.scenario.native`) and the Reward-TD sampler's rank/draw engine
-(:mod:`uavswarm.replay._order`). Both build their one-file C source here: with ``cc`` (or
+Three parts of uavswarm have a C twin of a PyTorch reference, bit for bit the same results: the
+observations (:mod:`uavswarm.scenario.native`), the Reward-TD sampler's rank/draw engine
+(:mod:`uavswarm.replay._order`) and the networks' egocentric input columns
+(:mod:`uavswarm.maddpg.ego_native`). Each builds its one-file C source here: with ``cc`` (or
 ``$CC``) into ``$XDG_CACHE_HOME/uavswarm`` (default ``~/.cache/uavswarm``; a per-user folder of
 the temporary directory where that is not writable), under a name that hashes the source and
 the command, loaded with :mod:`ctypes`. A :class:`Kernel` tries the build once per process; if

@@ -19,6 +19,7 @@ from torch import nn
 from torchrl.modules import MultiAgentMLP
 
 from uavswarm.maddpg.config import NetworkConfig
+from uavswarm.maddpg.ego_native import ego_observation, ego_state
 from uavswarm.scenario.config import N_FIRE_UNITS, N_UAV
 from uavswarm.scenario.observe import (
     FIRE_UNIT_DIM,
@@ -102,6 +103,9 @@ class EgocentricObservation(nn.Module):
     """
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        native = ego_observation(obs)  # the same bits from one C pass, where it applies
+        if native is not None:
+            return native
         fu = obs[..., _OBS_FU : _OBS_FU + N_FIRE_UNITS * FIRE_UNIT_DIM].unflatten(-1, (N_FIRE_UNITS, FIRE_UNIT_DIM))
         targets = torch.cat((obs[..., _OBS_CP : _OBS_CP + 2].unsqueeze(-2), obs[..., _OBS_CP + 3 : _OBS_CP + 5].unsqueeze(-2), fu[..., 1:3]), -2)
         alive = obs[..., OWN_DIM - 2 : OWN_DIM - 1]  # the own block's alive column
@@ -349,6 +353,9 @@ class JointStateAction(nn.Module):
         """
         if self.egocentric_uavs is None:
             return None
+        native = ego_state(state, self.egocentric_uavs)  # the same bits from one C pass, where it applies
+        if native is not None:
+            return native
         # head i also gets the body-frame geometry of its own UAV (global state layout)
         uav = state[..., :_STATE_FU].unflatten(-1, (N_UAV, UAV_STATE_DIM))[..., self.egocentric_uavs, :]
         fu = state[..., _STATE_FU:_STATE_CP].unflatten(-1, (N_FIRE_UNITS, FIRE_UNIT_STATE_DIM))
