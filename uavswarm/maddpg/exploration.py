@@ -21,9 +21,9 @@ bookkeeping costs several times the arithmetic.
 
 from __future__ import annotations
 
-import torch
 import math
 
+import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from tensordict.utils import expand_as_right, expand_right
