@@ -66,6 +66,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "training scenario (train.eval_every; the last policy when none ran; default), or the "
                         "last one (with the recipe's policy gate: the incumbent the trainer acts with)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--collector", choices=("direct", "process"), default=None,
+                   help="TorchRL collection backend: direct (one collector in this process) or process "
+                        "(worker processes, --num-collectors of them; default: the recipe's train.collector)")
+    p.add_argument("--num-collectors", type=int, default=None,
+                   help="worker processes of --collector process (default: the recipe's train.num_collectors, "
+                        "or 2 with --collector process)")
     return p
 
 
@@ -84,8 +90,14 @@ def main(argv=None) -> int:
 
     try:
         recipe = load_recipe(args.recipe)
+        num_collectors = args.num_collectors
+        if num_collectors is None and args.collector == "process" and recipe.train.num_collectors == 1:
+            num_collectors = 2
+        if args.collector == "direct" and num_collectors is None:
+            num_collectors = 1
         train = {k: v for k, v in (("scenario", args.scenario), ("total_frames", args.frames),
-                                   ("seed", args.seed), ("device", args.device)) if v is not None}
+                                   ("seed", args.seed), ("device", args.device), ("collector", args.collector),
+                                   ("num_collectors", num_collectors)) if v is not None}
         recipe = recipe.replace(train=recipe.train.replace(**train))
         if args.logger is not None or args.wandb_online:
             recipe = recipe.replace(logger=recipe.logger.replace(
@@ -103,7 +115,10 @@ def main(argv=None) -> int:
     if args.resume:
         print(f"resuming at frame {trainer.frames} of {recipe.train.total_frames}")
     print(f"training {recipe.name} on {recipe.train.scenario} for {recipe.train.total_frames} frames -> {out}")
-    trainer.train(progress=not args.no_progress)
+    try:
+        trainer.train(progress=not args.no_progress)
+    finally:
+        trainer.close()  # the collector's worker processes, if any
     policy, which = trainer.policy, "the last policy"
     if args.policy == "best":
         if trainer.best is None:

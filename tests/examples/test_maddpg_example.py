@@ -29,7 +29,7 @@ def test_help_explains_every_option():
     proc = _run("--help")
     assert proc.returncode == 0
     for opt in ("--recipe", "--scenario", "--frames", "--seed", "--device", "--logger", "--output-dir", "--resume",
-                "--eval-battles", "--no-gif", "--gif-steps", "--policy"):
+                "--eval-battles", "--no-gif", "--gif-steps", "--policy", "--collector", "--num-collectors"):
         assert opt in proc.stdout
     parser = _load().build_parser()
     for action in parser._actions:
@@ -80,3 +80,16 @@ def test_tiny_run_trains_evaluates_films_and_resumes(tmp_path, capsys):
     report = (out / "eval.md").read_text()
     assert "after 512 frames" in report
     assert "Policy: the best periodic evaluation's policy (frame " in report  # kept across the resume
+
+
+def test_process_collector_trains_the_smoke_recipe_end_to_end(tmp_path):
+    """``--collector process --num-collectors 2``: TorchRL's process backend trains, evaluates and exits cleanly."""
+    out = tmp_path / "run"
+    proc = _run("--recipe", str(ROOT / "recipes" / "maddpg_smoke.toml"), "--output-dir", str(out), "--frames", "256",
+                "--eval-battles", "4", "--no-progress", "--no-baselines", "--no-gif",
+                "--collector", "process", "--num-collectors", "2", timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (out / "eval.md").read_text().startswith("# maddpg_smoke: Table 4 metrics after 256 frames")
+    bad = _run("--recipe", str(ROOT / "recipes" / "maddpg_smoke.toml"), "--output-dir", str(tmp_path / "bad"),
+               "--collector", "process", "--num-collectors", "3")
+    assert bad.returncode == 2 and "num_envs=8 must be a multiple of num_collectors=3" in bad.stderr

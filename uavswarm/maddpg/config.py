@@ -320,6 +320,13 @@ class TrainConfig(Config):
         checkpoint_every: save a checkpoint every this many iterations; 0 disables.
         keep_checkpoints: how many complete checkpoints to keep.
         progress_bar: show a tqdm bar.
+        collector: TorchRL's collection backend: ``"direct"`` (default: one ``Collector`` in
+            the training process) or ``"process"`` (``Collector(backend="process")``, a
+            ``MultiSyncCollector``: ``num_collectors`` worker processes, each with its own env
+            of ``num_envs / num_collectors`` battles, the policy's weights pushed to them
+            before every collection). Resume is exact only for ``"direct"`` (``docs/maddpg.md``,
+            "Collection backends").
+        num_collectors: worker processes of the ``"process"`` backend (``1`` with ``"direct"``).
     """
 
     scenario: str = "train-1"
@@ -340,6 +347,8 @@ class TrainConfig(Config):
     checkpoint_every: int = 100
     keep_checkpoints: int = 2
     progress_bar: bool = True
+    collector: str = "direct"
+    num_collectors: int = 1
 
     def check(self) -> None:
         _check_scenario("scenario", self.scenario)
@@ -369,6 +378,14 @@ class TrainConfig(Config):
         check_range("checkpoint_every", self.checkpoint_every, 0)
         check_range("keep_checkpoints", self.keep_checkpoints, 1)
         check_device("device", self.device)
+        check_choice("collector", self.collector, ("direct", "process"))
+        check_range("num_collectors", self.num_collectors, 1)
+        if self.collector == "direct" and self.num_collectors != 1:
+            raise ConfigError(f"num_collectors={self.num_collectors} needs collector = 'process' (the direct backend is one collector)")
+        if self.num_envs % self.num_collectors:
+            raise ConfigError(
+                f"num_envs={self.num_envs} must be a multiple of num_collectors={self.num_collectors} (battles per worker)"
+            )
 
 
 @dataclasses.dataclass

@@ -101,7 +101,9 @@ class MADDPGLearner(nn.Module):
             **kwargs: ``maddpg``, ``network``, ``exploration``, ``device``.
         """
         groups, state_dim = group_specs_from_env(env)
-        specs = {g: env.full_action_spec[g, "action"] for g in groups}
+        # per battle, without the env's batch: the noise's projection then fits any number of
+        # battles (another env's, or a collector worker's share)
+        specs = {g: env.full_action_spec_unbatched[g, "action"] for g in groups}
         return cls(groups, state_dim, specs, **kwargs)
 
     # ------------------------------------------------------------------ functional API

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import collections
 import copy
+import functools
 import math
 import time
 from pathlib import Path
@@ -236,7 +237,8 @@ class MADDPGTrainer:
         tcfg = recipe.train
         self.device = torch.device(device if device is not None else tcfg.device)
         self.output_dir = Path(output_dir) if output_dir is not None else None
-        self._env_fn = env_fn or self._swarm_env_fn
+        # a module-level partial, not a bound method: the "process" backend pickles it to its workers
+        self._env_fn = env_fn or functools.partial(swarm_env, tcfg.scenario, str(self.device))
         torch.manual_seed(tcfg.seed)
 
         self.env = TransformedEnv(self._env_fn(tcfg.num_envs, tcfg.seed), InitTracker())
@@ -265,14 +267,32 @@ class MADDPGTrainer:
             acting_policy = JointPolicy(*self._acting.values())
             noise_steps = list(self.learner.exploration_policy.module)[1:]  # shared noise state
             self._acting_policies = (acting_policy, JointPolicy(acting_policy, *noise_steps))
-        self.collector = Collector(
-            self.env,
-            self.exploration_policy,
-            frames_per_batch=tcfg.frames_per_batch,
-            total_frames=-1,
-            device=self.device,
-            init_random_frames=tcfg.init_random_frames or None,
-        )
+        if tcfg.collector == "process":
+            # TorchRL's process backend (a MultiSyncCollector): each worker steps its own env of
+            # num_envs / num_collectors battles with a copy of the policy, whose weights (and the
+            # noise scale, a buffer of it) `collect` pushes to the workers before every batch
+            per_worker = tcfg.num_envs // tcfg.num_collectors
+            self.collector = Collector(
+                [functools.partial(_collector_env, self._env_fn, per_worker, tcfg.seed + 1 + i)
+                 for i in range(tcfg.num_collectors)],
+                self.exploration_policy,
+                backend="process",
+                num_collectors=tcfg.num_collectors,
+                sync=True,
+                frames_per_batch=tcfg.frames_per_batch,
+                total_frames=-1,
+                device=self.device,
+                init_random_frames=tcfg.init_random_frames or None,
+            )
+        else:
+            self.collector = Collector(
+                self.env,
+                self.exploration_policy,
+                frames_per_batch=tcfg.frames_per_batch,
+                total_frames=-1,
+                device=self.device,
+                init_random_frames=tcfg.init_random_frames or None,
+            )
         self._collector_iter = None
         self.frames = 0
         self.iterations = 0
@@ -306,10 +326,16 @@ class MADDPGTrainer:
                 self.load_checkpoint(checkpoint)
 
     # ------------------------------------------------------------------ pieces
-    def _swarm_env_fn(self, num_envs: int, seed: int) -> EnvBase:
-        from uavswarm.envs import SwarmEnv
+    def close(self) -> None:
+        """Shut the collector down (the worker processes of the ``"process"`` backend); idempotent.
 
-        return SwarmEnv(self.recipe.train.scenario, num_envs=num_envs, device=self.device, seed=seed)
+        Examples:
+            >>> # trainer.train(); trainer.close()
+        """
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
+        self.collector.shutdown()
 
     @property
     def policy(self):
@@ -344,8 +370,13 @@ class MADDPGTrainer:
         if self._collector_iter is None:
             self._collector_iter = iter(self.collector)
         stored = []
+        process = self.recipe.train.collector == "process"
         for _ in range(n_batches):
-            batch = next(self._collector_iter)  # (num_envs, T)
+            if process:  # the workers act with the current policy and noise scale
+                self.collector.update_policy_weights_()
+            batch = next(self._collector_iter)  # (num_envs, T); (workers, battles per worker, T) from processes
+            if batch.ndim == 3:
+                batch = batch.reshape(-1, batch.shape[-1])
             flat = batch.reshape(-1)
             self._record_episodes(flat)
             m = self.recipe.maddpg
@@ -638,7 +669,12 @@ class MADDPGTrainer:
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
-        """Everything but the replay buffer, as plain data (``weights_only``-loadable)."""
+        """Everything but the replay buffer, as plain data (``weights_only``-loadable).
+
+        With the ``"process"`` collector backend the battles in flight live in the workers and
+        are not saved (``collector``, ``carrier`` and ``env`` are ``None``).
+        """
+        direct = self.recipe.train.collector == "direct"
         return {
             "version": _CHECKPOINT_VERSION,
             "recipe": self.recipe.to_dict(),
@@ -649,9 +685,9 @@ class MADDPGTrainer:
             "recent_episodes": [list(x) for x in self._recent],
             "rng": get_rng_state(),
             "buffer_rng": self._buffer_rng.get_state(),
-            "collector": {"frames": self.collector._frames, "iter": self.collector._iter},
-            "carrier": tensordict_to_plain(self.collector._carrier),
-            "env": _env_state(self.env),
+            "collector": {"frames": self.collector._frames, "iter": self.collector._iter} if direct else None,
+            "carrier": tensordict_to_plain(self.collector._carrier) if direct else None,
+            "env": _env_state(self.env) if direct else None,
             "best": self.best,
             "incumbent": self.incumbent,
         }
@@ -709,17 +745,44 @@ class MADDPGTrainer:
         self._recent.extend(tuple(x) for x in state["recent_episodes"])
         set_rng_state(state["rng"])
         self._buffer_rng.set_state(state["buffer_rng"])
-        self.collector._frames = int(state["collector"]["frames"])
-        self.collector._iter = int(state["collector"]["iter"])
-        if state["env"] is not None and _load_env_state(self.env, state["env"]):
-            self.collector._carrier = tensordict_from_plain(state["carrier"], device=self.device)
-        else:
-            self.collector.reset()  # battles in flight cannot be restored: start new ones
+        if self.recipe.train.collector == "direct" and state["collector"] is not None:
+            self.collector._frames = int(state["collector"]["frames"])
+            self.collector._iter = int(state["collector"]["iter"])
+            if state["env"] is not None and _load_env_state(self.env, state["env"]):
+                self.collector._carrier = tensordict_from_plain(state["carrier"], device=self.device)
+            else:
+                self.collector.reset()  # battles in flight cannot be restored: start new ones
+        # with the "process" backend the workers keep their battles (a resumed run starts from
+        # the workers' current ones: the learner, replay, counters and RNG are restored exactly)
         self._collector_iter = None
         self.best = state.get("best")
         if self._acting is not None:
             self._set_incumbent(state["incumbent"])
             self._apply_gate_actor_lr()
+
+
+# ---------------------------------------------------------------------------- env factories
+def swarm_env(scenario: str, device: str, num_envs: int, seed: int) -> EnvBase:
+    """The trainer's default env: ``SwarmEnv(scenario, num_envs=..., device=..., seed=...)``.
+
+    A module-level function, so that ``functools.partial(swarm_env, scenario, device)`` pickles
+    (the ``"process"`` collector backend sends it to its workers).
+
+    Args:
+        scenario: scenario name; device: torch device; num_envs: battles; seed: env seed.
+
+    Examples:
+        >>> swarm_env("train-1", "cpu", 2, 0).batch_size
+        torch.Size([2])
+    """
+    from uavswarm.envs import SwarmEnv
+
+    return SwarmEnv(scenario, num_envs=num_envs, device=device, seed=seed)
+
+
+def _collector_env(env_fn: Callable[[int, int], EnvBase], num_envs: int, seed: int) -> EnvBase:
+    """A collector worker's env: ``env_fn(num_envs, seed)`` with TorchRL's ``InitTracker``."""
+    return TransformedEnv(env_fn(num_envs, seed), InitTracker())
 
 
 # ---------------------------------------------------------------------------- env state
