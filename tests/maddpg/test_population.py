@@ -125,3 +125,62 @@ def test_training_with_a_population_runs_and_resumes_its_counters(tmp_path):
     assert last["eval/perturbed_accepted"] == trainer.perturbed_accepted
     resumed = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn, resume=True)
     assert (resumed.population_gates, resumed.perturbed_accepted) == (trainer.population_gates, trainer.perturbed_accepted)
+
+
+# ---------------------------------------------------------------- the paired gate (train.gate_rule)
+def paired_recipe(margin=5.0):
+    r = small_recipe()
+    return r.replace(train=r.train.replace(eval_every=1, eval_seed=77, eval_battles=3, revert_margin=margin,
+                                           gate_rule="paired", checkpoint_every=0))
+
+
+def test_paired_gate_config():
+    r = small_recipe()
+    with pytest.raises(ConfigError, match="gate_rule='paired' needs revert_margin"):
+        r.train.replace(gate_rule="paired")
+    with pytest.raises(ConfigError, match="gate_rule"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_rule="sometimes")
+    with pytest.raises(ConfigError, match="two gates"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_rule="paired", gate_population=2)
+    assert r.train.gate_rule == "best"
+
+
+def test_paired_gate_compares_candidate_and_incumbent_on_the_same_fresh_battles(monkeypatch):
+    """Both play one batched evaluation on seed eval_seed + k; the candidate is kept when it
+    scores at least the incumbent minus the margin, else restored (actors and their optimizer)."""
+    trainer = MADDPGTrainer(paired_recipe(margin=5.0), env_fn=env_fn)
+    calls = []
+    scores = iter([(50.0, 46.0), (50.0, 40.0), (0.0, 0.0)])
+
+    def fake(actors, states, env, battles, seed, scratch=None):
+        calls.append((len(states), battles, seed, env.batch_size[0]))
+        inc, cand = next(scores)
+        return [_result(inc), _result(cand)]
+
+    monkeypatch.setattr(pop, "evaluate_population", fake)
+    with torch.no_grad():  # a candidate that differs from the incumbent
+        for p in trainer.learner.actors.parameters():
+            p.add_(0.1)
+    candidate = {k: v.clone() for k, v in trainer.learner.actors.state_dict().items()}
+    result, reverted = trainer.paired_gate()  # 46 >= 50 - 5: kept
+    assert not reverted and trainer.reverts == 0 and float(result.success_rate.mean) == 46.0
+    for k, v in trainer._acting.state_dict().items():
+        assert torch.equal(v, candidate[k]), k  # the collector acts with it now
+    with torch.no_grad():
+        for p in trainer.learner.actors.parameters():
+            p.add_(0.1)
+    result, reverted = trainer.paired_gate()  # 40 < 45: restored to the incumbent
+    assert reverted and trainer.reverts == 1
+    for k, v in trainer.learner.actors.state_dict().items():
+        assert torch.equal(v, candidate[k]), k
+    _, reverted = trainer.paired_gate()  # ties at 0 % are kept
+    assert not reverted
+    assert [c[2] for c in calls] == [77, 78, 79] and all(c[:2] == (2, 3) and c[3] == 6 for c in calls)
+    assert trainer._last_incumbent_score == 0.0 and trainer.population_gates == 3
+
+
+def test_paired_gate_runs_in_training_and_logs_the_incumbent(tmp_path):
+    trainer = MADDPGTrainer(paired_recipe(), env_fn=env_fn)
+    last = trainer.train(frames=64, progress=False)
+    assert trainer.population_gates == 2  # one paired evaluation per iteration (eval_every = 1)
+    assert "eval/incumbent_success_rate" in last and "eval/reverted" in last

@@ -87,6 +87,14 @@ def test_population_recipe_is_the_gated_recipe_plus_its_population():
         assert getattr(population, table) == getattr(gated, table), table
 
 
+def test_paired_recipe_is_the_gated_recipe_with_the_paired_gate():
+    gated = load_recipe(RECIPES / "maddpg_rper_forget_ego_gated.toml")
+    paired = load_recipe(RECIPES / "maddpg_rper_forget_ego_paired.toml")
+    assert paired.train == gated.train.replace(gate_rule="paired", revert_margin=5.0)
+    for table in ("maddpg", "network", "exploration", "replay", "logger", "eval"):
+        assert getattr(paired, table) == getattr(gated, table), table
+
+
 def test_every_maddpg_recipe_file_loads():
     files = sorted(RECIPES.glob("maddpg*.toml"))
     assert len(files) >= 5

@@ -317,6 +317,14 @@ class TrainConfig(Config):
             gate decides on the trained one (:mod:`uavswarm.maddpg.population`). Needs
             ``revert_margin``.
         gate_sigma: the noise std per actor parameter of those candidates (``> 0``).
+        gate_rule: not in the paper: how the gate scores a candidate. ``"best"`` (default):
+            against the best success rate so far, on the same ``eval_seed`` battles every time.
+            ``"paired"``: the candidate and the incumbent play the same fresh battles
+            (``eval_battles`` each, seed ``eval_seed`` + the gate's number) and the candidate
+            is accepted when it scores at least the incumbent's success rate minus
+            ``revert_margin``: no selection on one fixed set of battles and no best-so-far
+            maximum, whose selection bias a later candidate cannot meet (``docs/maddpg.md``,
+            "The paired gate"). Needs ``revert_margin``.
         checkpoint_every: save a checkpoint every this many iterations; 0 disables.
         keep_checkpoints: how many complete checkpoints to keep.
         progress_bar: show a tqdm bar.
@@ -344,6 +352,7 @@ class TrainConfig(Config):
     gate_actor_lr: float | None = None
     gate_population: int = 0
     gate_sigma: float = 3e-4
+    gate_rule: str = "best"
     checkpoint_every: int = 100
     keep_checkpoints: int = 2
     progress_bar: bool = True
@@ -375,6 +384,11 @@ class TrainConfig(Config):
         check_range("gate_sigma", self.gate_sigma, 0.0, 1.0, low_open=True)
         if self.gate_population and self.revert_margin is None:
             raise ConfigError(f"gate_population={self.gate_population} needs revert_margin (the gate it adds candidates to)")
+        check_choice("gate_rule", self.gate_rule, ("best", "paired"))
+        if self.gate_rule == "paired" and self.revert_margin is None:
+            raise ConfigError("gate_rule='paired' needs revert_margin (the gate it scores for)")
+        if self.gate_rule == "paired" and self.gate_population:
+            raise ConfigError(f"gate_rule='paired' and gate_population={self.gate_population} are two gates; choose one")
         check_range("checkpoint_every", self.checkpoint_every, 0)
         check_range("keep_checkpoints", self.keep_checkpoints, 1)
         check_device("device", self.device)

@@ -449,7 +449,9 @@ class MADDPGTrainer:
                 self.iterations += 1
                 last = self._iteration_metrics(losses, t1 - t0, t2 - t1)
                 if tcfg.eval_every and self.iterations % tcfg.eval_every == 0:
-                    if tcfg.gate_population and self.reverts > 0:  # from the gate's first rejection on
+                    if tcfg.gate_rule == "paired":
+                        result, reverted = self.paired_gate()
+                    elif tcfg.gate_population and self.reverts > 0:  # from the gate's first rejection on
                         result, reverted = self.population_gate()
                     else:  # the candidate: the learner's own actors (the same as `policy` without a gate)
                         result = self.evaluate(seed=tcfg.eval_seed, policy=self.learner.policy)
@@ -458,6 +460,8 @@ class MADDPGTrainer:
                     if tcfg.revert_margin is not None:
                         last["eval/reverted"] = float(reverted)
                         last["eval/reverts"] = float(self.reverts)
+                    if tcfg.gate_rule == "paired":
+                        last["eval/incumbent_success_rate"] = self._last_incumbent_score
                     if tcfg.gate_population:
                         last["eval/perturbed_accepted"] = float(self.perturbed_accepted)
                         last["eval/incumbent_success_rate"] = self._last_incumbent_score
@@ -633,6 +637,44 @@ class MADDPGTrainer:
                 self.perturbed_accepted += 1
                 return results[1], False
         return results[1], self.gate(results[1])
+
+    def paired_gate(self) -> tuple[EvalResult, bool]:
+        """One gate evaluation under ``train.gate_rule = "paired"``.
+
+        The incumbent and the trained candidate (the learner's actors) play the same
+        ``eval_battles`` noise-free battles each, in one batched env on the seed
+        ``eval_seed + k`` of the ``k``-th gate evaluation (fresh battles every time). The
+        candidate becomes the incumbent when its success rate is at least the incumbent's
+        minus ``revert_margin``; otherwise it is restored to the incumbent, as in :meth:`gate`
+        (with ``train.gate_actor_lr`` from the first rejection on). :meth:`track_best` sees
+        the candidate's result.
+
+        Returns:
+            ``(result, reverted)``: the candidate's evaluation and whether it was restored.
+
+        Examples:
+            >>> # result, reverted = trainer.paired_gate()   # what train() calls with gate_rule = "paired"
+        """
+        from uavswarm.maddpg.population import evaluate_population
+
+        tcfg = self.recipe.train
+        battles = tcfg.eval_battles
+        seed = (tcfg.eval_seed if tcfg.eval_seed is not None else self.recipe.eval.seed) + self.population_gates
+        candidate = self.learner.actor_state()
+        if self._population_env is None or self._population_env.batch_size[0] != 2 * battles:
+            self._population_env = self._env_fn(2 * battles, seed)
+        incumbent, trained = evaluate_population(self.learner.actors, [self.incumbent, candidate], self._population_env,
+                                                 battles, seed, scratch=self._population_actors)
+        self.population_gates += 1
+        self._last_incumbent_score = float(incumbent.success_rate.mean)
+        self.track_best(trained)
+        if float(trained.success_rate.mean) >= self._last_incumbent_score - tcfg.revert_margin:
+            self._set_incumbent(candidate)
+            return trained, False
+        self.learner.load_actor_state(self.incumbent)
+        self.reverts += 1
+        self._apply_gate_actor_lr()
+        return trained, True
 
     def _apply_gate_actor_lr(self) -> None:
         """From the gate's first rejection on, step the actors with ``train.gate_actor_lr``.
