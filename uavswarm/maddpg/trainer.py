@@ -303,8 +303,9 @@ class MADDPGTrainer:
         self.best: dict | None = None
         #: how often the ``revert_margin`` gate restored the candidate to the incumbent (see :meth:`gate`)
         self.reverts = 0
-        #: gate evaluations with a population so far, and how many made a perturbed copy the
-        #: incumbent (see :meth:`population_gate`)
+        #: gate evaluations on fresh battles so far (with a population or the paired gate; the
+        #: k-th plays on seed eval_seed + k), and how many made a perturbed copy the incumbent
+        #: (see :meth:`population_gate`, :meth:`paired_gate`)
         self.population_gates = 0
         self.perturbed_accepted = 0
         self._last_incumbent_score = float("nan")
