@@ -103,7 +103,7 @@ class EgocentricObservation(nn.Module):
     """
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        native = ego_observation(obs)  # the same bits from one C pass, where it applies
+        native = ego_observation(obs)  # the same bits from the C kernel, where it applies
         if native is not None:
             return native
         fu = obs[..., _OBS_FU : _OBS_FU + N_FIRE_UNITS * FIRE_UNIT_DIM].unflatten(-1, (N_FIRE_UNITS, FIRE_UNIT_DIM))
@@ -353,7 +353,7 @@ class JointStateAction(nn.Module):
         """
         if self.egocentric_uavs is None:
             return None
-        native = ego_state(state, self.egocentric_uavs)  # the same bits from one C pass, where it applies
+        native = ego_state(state, self.egocentric_uavs)  # the same bits from the C kernel, where it applies
         if native is not None:
             return native
         # head i also gets the body-frame geometry of its own UAV (global state layout)
