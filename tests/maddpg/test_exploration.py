@@ -103,8 +103,8 @@ def test_joint_policy_is_bitwise_the_module_sequence_through_battle_resets():
 
 
 def test_joint_policy_sees_parameter_changes_and_falls_back_for_other_modules():
-    """Optimizer steps and load_state_dict reach the kept parameter tensors; a sequence with a
-    module the program does not know runs module by module, with the same result."""
+    """Optimizer steps, load_state_dict, .to() and parameters swapped in with to_module all act;
+    a sequence with a module the program does not know runs module by module, with the same result."""
     from tensordict.nn import TensorDictModule
 
     from uavswarm.maddpg.exploration import JointPolicy
@@ -120,7 +120,16 @@ def test_joint_policy_sees_parameter_changes_and_falls_back_for_other_modules():
         assert not torch.equal(before, after)
         learner.actors["detect"].load_state_dict({k: v - 0.05 for k, v in learner.actors["detect"].state_dict().items()})
         assert torch.allclose(policy(td.clone())["detect", "action"], before, atol=1e-6)
-    learner.to("cpu", dtype=torch.float64).to(torch.float32)  # new parameter tensors: the kept ones are dropped
+    learner.to("cpu", dtype=torch.float64).to(torch.float32)  # new parameter tensors
+    with torch.no_grad():
+        assert torch.allclose(policy(td.clone())["detect", "action"], before, atol=1e-6)
+    from tensordict import TensorDict
+
+    zero = TensorDict.from_module(learner.actors["detect"]).detach().clone().zero_()
+    old = zero.to_module(learner.actors["detect"], return_swap=True)  # swapped in, as the meta-trainer does
+    with torch.no_grad():
+        assert torch.equal(policy(td.clone())["detect", "action"], torch.zeros_like(before))
+    old.to_module(learner.actors["detect"])
     with torch.no_grad():
         assert torch.allclose(policy(td.clone())["detect", "action"], before, atol=1e-6)
     scale = TensorDictModule(lambda a: a * 0.5, in_keys=[("detect", "action")], out_keys=[("detect", "action")])

@@ -198,8 +198,9 @@ class JointPolicy(TensorDictSequential):
     action spec) and the target flips, drawing the same random numbers in the same order, so
     that a seed gives bit-for-bit the rollout of the module-by-module path. Anything else
     (other modules, ``tensordict_out``, keyword inputs, a missing ``"is_init"``) runs the
-    sequence as usual. The actors' parameter tensors are looked up once and kept (optimiser
-    steps and ``load_state_dict`` change them in place); ``.to()`` drops them.
+    sequence as usual. The actors' parameter tensors are looked up at every call, so
+    parameters swapped into the actors (``TensorDict.to_module``, as the meta-trainer does with
+    its adapted ``ξ'``) act as well as those changed in place.
 
     Args:
         *modules: the actors (or a sequence of them), then the exploration steps.
@@ -220,24 +221,19 @@ class JointPolicy(TensorDictSequential):
     def __init__(self, *modules) -> None:
         super().__init__(*modules)
         self._program = _JointProgram.build(list(_leaves(self)))
-        self._layers = None
 
     @property
     def fast(self) -> bool:
         """Whether the forward runs as one tensor program (else module by module)."""
         return self._program is not None
 
-    def _apply(self, fn, recurse=True):
-        self._layers = None  # the parameters may move to new tensors
-        return super()._apply(fn, recurse)
-
     def forward(self, tensordict=None, tensordict_out=None, **kwargs):
         program = self._program
         if program is None or tensordict_out is not None or kwargs or not isinstance(tensordict, TensorDictBase):
             return super().forward(tensordict, tensordict_out, **kwargs)
-        if self._layers is None:
-            self._layers = [actor.slot[0].layer_params() for actor in program.actors.values()]
-        out = program(tensordict, self._layers)
+        # looked up per call (≈ 30 µs an actor): swapped-in parameters must act too
+        layers = [actor.slot[0].layer_params() for actor in program.actors.values()]
+        out = program(tensordict, layers)
         return super().forward(tensordict) if out is None else out
 
 
