@@ -173,7 +173,15 @@ class TargetChoiceNoise(TensorDictModuleBase):
         if not (exploration_type() == ExplorationType.RANDOM or exploration_type() is None):
             return tensordict
         key = (self.group, "action")
-        action = tensordict.get(key)
+        return tensordict.set(key, self.flip(tensordict, tensordict.get(key)))
+
+    def flip(self, tensordict: TensorDictBase, action: torch.Tensor) -> torch.Tensor:
+        """The group's ``action`` with its target columns flipped (what :meth:`forward` writes).
+
+        Args:
+            tensordict: the step's tensordict (its batch decides the noise-free battles).
+            action: the group's action ``(*B, n, n_motion + targets)``.
+        """
         motion, logits = action[..., : self.n_motion], action[..., self.n_motion :]
         k = logits.shape[-1]
         flip = torch.rand(logits.shape[:-1], device=action.device) < self.prob * float(self._ou.eps)
@@ -182,7 +190,7 @@ class TargetChoiceNoise(TensorDictModuleBase):
             flip &= ~rows.view(-1, *([1] * (flip.dim() - 1)))
         choice = torch.where(flip, torch.randint_like(flip, k, dtype=torch.long), logits.argmax(-1))
         one_hot = nn.functional.one_hot(choice, k).to(action.dtype) * 2 - 1
-        return tensordict.set(key, torch.cat((motion, one_hot), dim=-1))
+        return torch.cat((motion, one_hot), dim=-1)
 
 
 class JointPolicy(TensorDictSequential):
@@ -305,7 +313,7 @@ class _JointProgram:
             for noise, spec in self.noises:
                 actions[noise.ou.key] = _ou_step(noise, spec, td, actions[noise.ou.key], is_init)
             for flip in self.flips:
-                actions[flip.in_keys[0]] = _flip_targets(flip, td, actions[flip.in_keys[0]])
+                actions[flip.in_keys[0]] = flip.flip(td, actions[flip.in_keys[0]])
         for key, action in actions.items():
             td.set(key, action)
         return td
@@ -345,19 +353,6 @@ def _ou_step(noise: GroupOUNoise, spec, td: TensorDictBase, action: torch.Tensor
     if spec is not None:
         noisy = torch.clamp(noisy, spec.space.low, spec.space.high)
     return noisy
-
-
-def _flip_targets(flip: TargetChoiceNoise, td: TensorDictBase, action: torch.Tensor) -> torch.Tensor:
-    """``TargetChoiceNoise(td)`` on ``action``: the same draws, the flipped action returned."""
-    motion, logits = action[..., : flip.n_motion], action[..., flip.n_motion :]
-    k = logits.shape[-1]
-    hit = torch.rand(logits.shape[:-1], device=action.device) < flip.prob * float(flip._ou.eps)
-    rows = greedy_rows(td, flip._ou.greedy_envs)
-    if rows is not None:
-        hit &= ~rows.view(-1, *([1] * (hit.dim() - 1)))
-    choice = torch.where(hit, torch.randint_like(hit, k, dtype=torch.long), logits.argmax(-1))
-    one_hot = nn.functional.one_hot(choice, k).to(action.dtype) * 2 - 1
-    return torch.cat((motion, one_hot), dim=-1)
 
 
 def build_exploration_policy(
