@@ -4,25 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from uavswarm.meta import MetaRecipeConfig, MetaTestConfig, meta_test
+from tests.meta.test_pretrain_maddpg import MAX_STEPS, tiny_recipe
 from uavswarm.config import ConfigError
-
-MAX_STEPS = 25
-
-
-def tiny_recipe(**tables) -> MetaRecipeConfig:
-    base = {
-        "max_steps": MAX_STEPS,
-        "meta_test": {"num_envs": 2, "frames_per_batch": 20, "warmup_frames": 20},
-        "maddpg": {"updates_per_batch": 1, "minibatch_size": 16},
-        "network": {"hidden": [16, 16, 16]},
-        "replay": {"capacity": 1000, "sampler": "uniform", "writer": "fifo"},
-        "meta_train": {"progress_bar": False},
-    }
-    for name, table in tables.items():
-        base[name] = {**base.get(name, {}), **table}
-    return MetaRecipeConfig.from_dict(base)
-
+from uavswarm.meta import MetaTestConfig, meta_test
 
 def schedule(frames: int, anneal: int, start: float = 1.0, end: float = 0.1) -> float:
     return max(end, start - (start - end) * frames / anneal)

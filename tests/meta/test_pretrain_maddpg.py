@@ -12,16 +12,19 @@ from uavswarm.scenario import observe_and_state, scenario_config
 MAX_STEPS = 25
 
 
-def tiny_recipe() -> MetaRecipeConfig:
-    """2 battles per collection of 10 steps each, tiny networks: seconds."""
-    return MetaRecipeConfig.from_dict({
+def tiny_recipe(**tables) -> MetaRecipeConfig:
+    """2 battles per collection of 10 steps each, tiny networks: seconds (``tables`` update its tables)."""
+    base = {
         "max_steps": MAX_STEPS,
         "meta_test": {"num_envs": 2, "frames_per_batch": 20, "warmup_frames": 20},
         "maddpg": {"updates_per_batch": 1, "minibatch_size": 16},
         "network": {"hidden": [16, 16, 16]},
         "replay": {"capacity": 1000, "sampler": "uniform", "writer": "fifo"},
         "meta_train": {"progress_bar": False},
-    })
+    }
+    for name, table in tables.items():
+        base[name] = {**base.get(name, {}), **table}
+    return MetaRecipeConfig.from_dict(base)
 
 
 @pytest.fixture
