@@ -310,15 +310,15 @@ class FusedMADDPGLoss:
         """
         if not self.bank.banked:
             return None
+        per_critic = [per_group[g][k] for k in range(self.bank.k) for g in self.groups]
+        if any(t.requires_grad for layers in per_critic for pair in layers for t in pair):
+            return None  # not plain target copies: leave them alone
         with torch.no_grad():
-            stacked = [(w.detach().clone(), b.detach().clone()) for w, b in self.bank.prepare(per_group)]
-            per_critic = [per_group[g][k] for k in range(self.bank.k) for g in self.groups]
+            stacked = [(w.detach(), b.detach()) for w, b in self.bank.prepare(per_group)]  # new tensors (cat)
             for layer, (w_stack, b_stack) in enumerate(stacked):
                 row = 0
                 for layers in per_critic:
                     w, b = layers[layer]
-                    if w.requires_grad or b.requires_grad:
-                        return None  # not plain target copies: leave them alone
                     n = w.shape[0]
                     w.data, b.data = w_stack[row : row + n], b_stack[row : row + n]
                     row += n
