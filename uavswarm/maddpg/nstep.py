@@ -65,7 +65,7 @@ def n_step_transitions(batch: TensorDictBase, n: int, gamma: float, groups: Sequ
     time = torch.arange(t_len, device=device)
     # k of row t: n steps, cut after the first done at or after t and at the end of the batch
     first_done = torch.where(done, time, t_len).flip(1).cummin(1).values.flip(1)  # (E, T)
-    steps = torch.minimum(torch.minimum(first_done - time + 1, t_len - time), torch.tensor(n, device=device))
+    steps = torch.minimum(first_done - time + 1, t_len - time).clamp_max(n)
     last = time + steps - 1  # the step whose "next" entries row t takes
     rows = torch.arange(e, device=device).unsqueeze(1)
     reward_keys = [(g, "reward") for g in groups]
