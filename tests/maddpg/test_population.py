@@ -128,10 +128,10 @@ def test_training_with_a_population_runs_and_resumes_its_counters(tmp_path):
 
 
 # ---------------------------------------------------------------- the paired gate (train.gate_rule)
-def paired_recipe(margin=5.0):
+def paired_recipe(margin=5.0, rule="paired"):
     r = small_recipe()
     return r.replace(train=r.train.replace(eval_every=1, eval_seed=77, eval_battles=3, revert_margin=margin,
-                                           gate_rule="paired", checkpoint_every=0))
+                                           gate_rule=rule, checkpoint_every=0))
 
 
 def test_paired_gate_config():
@@ -142,6 +142,10 @@ def test_paired_gate_config():
         r.train.replace(eval_every=1, revert_margin=5.0, gate_rule="sometimes")
     with pytest.raises(ConfigError, match="two gates"):
         r.train.replace(eval_every=1, revert_margin=5.0, gate_rule="paired", gate_population=2)
+    with pytest.raises(ConfigError, match="gate_rule='champion' needs revert_margin"):
+        r.train.replace(gate_rule="champion")
+    with pytest.raises(ConfigError, match="two gates"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_rule="champion", gate_population=2)
     assert r.train.gate_rule == "best"
 
 
@@ -184,3 +188,59 @@ def test_paired_gate_runs_in_training_and_logs_the_incumbent(tmp_path):
     last = trainer.train(frames=64, progress=False)
     assert trainer.population_gates == 2  # one paired evaluation per iteration (eval_every = 1)
     assert "eval/incumbent_success_rate" in last and "eval/reverted" in last
+
+
+def _state(module):
+    return {k: v.clone() for k, v in module.state_dict().items()}
+
+
+def _nudge(trainer):
+    with torch.no_grad():
+        for p in trainer.learner.actors.parameters():
+            p.add_(0.1)
+
+
+def test_champion_gate_adopts_only_a_candidate_at_least_as_good_and_restores_below_the_margin(monkeypatch):
+    """The champion (the incumbent) is replaced by a candidate scoring >= it on the shared fresh
+    battles; one within the margin below trains on, not adopted; one further below is restored."""
+    trainer = MADDPGTrainer(paired_recipe(margin=5.0, rule="champion"), env_fn=env_fn)
+    scores = iter([(0.0, 0.0), (50.0, 46.0), (50.0, 44.0), (60.0, 61.0)])
+    seeds = []
+
+    def fake(actors, states, env, battles, seed, scratch=None):
+        seeds.append(seed)
+        inc, cand = next(scores)
+        return [_result(inc), _result(cand)]
+
+    monkeypatch.setattr(pop, "evaluate_population", fake)
+    _nudge(trainer)
+    first = _state(trainer.learner.actors)
+    _, reverted = trainer.paired_gate()  # a tie (0 % each, before any win) is adopted
+    assert not reverted and all(torch.equal(v, first[k]) for k, v in trainer._acting.state_dict().items())
+    _nudge(trainer)
+    second = _state(trainer.learner.actors)
+    result, reverted = trainer.paired_gate()  # 46 in [45, 50): trains on, the champion stays
+    assert not reverted and trainer.reverts == 0 and float(result.success_rate.mean) == 46.0
+    assert all(torch.equal(v, first[k]) for k, v in trainer._acting.state_dict().items())  # still the champion
+    assert all(torch.equal(v, second[k]) for k, v in trainer.learner.actors.state_dict().items())  # not restored
+    _nudge(trainer)
+    _, reverted = trainer.paired_gate()  # 44 < 50 - 5: restored to the champion, not to the last candidate
+    assert reverted and trainer.reverts == 1
+    assert all(torch.equal(v, first[k]) for k, v in trainer.learner.actors.state_dict().items())
+    _nudge(trainer)
+    third = _state(trainer.learner.actors)
+    _, reverted = trainer.paired_gate()  # 61 >= 60: the new champion
+    assert not reverted and all(torch.equal(v, third[k]) for k, v in trainer._acting.state_dict().items())
+    assert seeds == [77, 78, 79, 80] and trainer._last_incumbent_score == 60.0
+
+
+def test_champion_gate_runs_in_training_and_resumes(tmp_path):
+    recipe = paired_recipe(rule="champion")
+    recipe = recipe.replace(train=recipe.train.replace(checkpoint_every=1))
+    trainer = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn)
+    last = trainer.train(frames=64, progress=False)
+    assert trainer.population_gates == 2 and "eval/incumbent_success_rate" in last
+    resumed = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn, resume=True)
+    assert resumed.population_gates == 2
+    for k, v in resumed._acting.state_dict().items():
+        assert torch.equal(v, trainer._acting.state_dict()[k]), k

@@ -324,7 +324,11 @@ class TrainConfig(Config):
             is accepted when it scores at least the incumbent's success rate minus
             ``revert_margin``: no selection on one fixed set of battles and no best-so-far
             maximum, whose selection bias a later candidate cannot meet (``docs/maddpg.md``,
-            "The paired gate"). Needs ``revert_margin``.
+            "The paired gate"). ``"champion"``: the same paired comparison against the
+            incumbent as champion: a candidate that scores at least as high replaces it, one
+            within ``revert_margin`` below trains on without being adopted, one further below
+            is restored to it (``MADDPGTrainer.paired_gate``; ``docs/maddpg.md``, "The champion
+            gate"). Needs ``revert_margin``.
         checkpoint_every: save a checkpoint every this many iterations; 0 disables.
         keep_checkpoints: how many complete checkpoints to keep.
         progress_bar: show a tqdm bar.
@@ -384,11 +388,11 @@ class TrainConfig(Config):
         check_range("gate_sigma", self.gate_sigma, 0.0, 1.0, low_open=True)
         if self.gate_population and self.revert_margin is None:
             raise ConfigError(f"gate_population={self.gate_population} needs revert_margin (the gate it adds candidates to)")
-        check_choice("gate_rule", self.gate_rule, ("best", "paired"))
-        if self.gate_rule == "paired" and self.revert_margin is None:
-            raise ConfigError("gate_rule='paired' needs revert_margin (the gate it scores for)")
-        if self.gate_rule == "paired" and self.gate_population:
-            raise ConfigError(f"gate_rule='paired' and gate_population={self.gate_population} are two gates; choose one")
+        check_choice("gate_rule", self.gate_rule, ("best", "paired", "champion"))
+        if self.gate_rule != "best" and self.revert_margin is None:
+            raise ConfigError(f"gate_rule={self.gate_rule!r} needs revert_margin (the gate it scores for)")
+        if self.gate_rule != "best" and self.gate_population:
+            raise ConfigError(f"gate_rule={self.gate_rule!r} and gate_population={self.gate_population} are two gates; choose one")
         check_range("checkpoint_every", self.checkpoint_every, 0)
         check_range("keep_checkpoints", self.keep_checkpoints, 1)
         check_device("device", self.device)

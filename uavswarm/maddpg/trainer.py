@@ -450,7 +450,7 @@ class MADDPGTrainer:
                 self.iterations += 1
                 last = self._iteration_metrics(losses, t1 - t0, t2 - t1)
                 if tcfg.eval_every and self.iterations % tcfg.eval_every == 0:
-                    if tcfg.gate_rule == "paired":
+                    if tcfg.gate_rule in ("paired", "champion"):
                         result, reverted = self.paired_gate()
                     elif tcfg.gate_population and self.reverts > 0:  # from the gate's first rejection on
                         result, reverted = self.population_gate()
@@ -461,7 +461,7 @@ class MADDPGTrainer:
                     if tcfg.revert_margin is not None:
                         last["eval/reverted"] = float(reverted)
                         last["eval/reverts"] = float(self.reverts)
-                    if tcfg.gate_rule == "paired":
+                    if tcfg.gate_rule in ("paired", "champion"):
                         last["eval/incumbent_success_rate"] = self._last_incumbent_score
                     if tcfg.gate_population:
                         last["eval/perturbed_accepted"] = float(self.perturbed_accepted)
@@ -640,15 +640,23 @@ class MADDPGTrainer:
         return results[1], self.gate(results[1])
 
     def paired_gate(self) -> tuple[EvalResult, bool]:
-        """One gate evaluation under ``train.gate_rule = "paired"``.
+        """One gate evaluation under ``train.gate_rule = "paired"`` or ``"champion"``.
 
         The incumbent and the trained candidate (the learner's actors) play the same
         ``eval_battles`` noise-free battles each, in one batched env on the seed
-        ``eval_seed + k`` of the ``k``-th gate evaluation (fresh battles every time). The
-        candidate becomes the incumbent when its success rate is at least the incumbent's
-        minus ``revert_margin``; otherwise it is restored to the incumbent, as in :meth:`gate`
-        (with ``train.gate_actor_lr`` from the first rejection on). :meth:`track_best` sees
-        the candidate's result.
+        ``eval_seed + k`` of the ``k``-th gate evaluation (fresh battles every time).
+
+        * ``"paired"``: the candidate becomes the incumbent when its success rate is at least
+          the incumbent's minus ``revert_margin``; otherwise it is restored to the incumbent,
+          as in :meth:`gate` (with ``train.gate_actor_lr`` from the first rejection on).
+        * ``"champion"``: the incumbent is the champion, replaced only by a candidate that
+          scores at least as high on those battles. A candidate below it but within
+          ``revert_margin`` is neither adopted nor restored: the learner trains on from it
+          while the collector keeps acting with the champion. Further below, it is restored
+          to the champion. The reference is re-measured on fresh battles at every gate and
+          never moves down by more than one noisy comparison at a time.
+
+        :meth:`track_best` sees the candidate's result.
 
         Returns:
             ``(result, reverted)``: the candidate's evaluation and whether it was restored.
@@ -669,8 +677,13 @@ class MADDPGTrainer:
         self.population_gates += 1
         self._last_incumbent_score = float(incumbent.success_rate.mean)
         self.track_best(trained)
-        if float(trained.success_rate.mean) >= self._last_incumbent_score - tcfg.revert_margin:
+        score = float(trained.success_rate.mean)
+        if tcfg.gate_rule == "champion" and score >= self._last_incumbent_score:
             self._set_incumbent(candidate)
+            return trained, False
+        if score >= self._last_incumbent_score - tcfg.revert_margin:
+            if tcfg.gate_rule == "paired":
+                self._set_incumbent(candidate)
             return trained, False
         self.learner.load_actor_state(self.incumbent)
         self.reverts += 1
