@@ -16,6 +16,7 @@ every new transition is replayed once before the next collection.
 from __future__ import annotations
 
 import dataclasses
+import re
 
 from pathlib import Path
 
@@ -277,6 +278,10 @@ class ReplayConfig(Config):
         return cls(sampler=sampler, writer=writer, **overrides)
 
 
+#: what ``train.ray_address`` accepts: ``auto``, ``<host>:<port>``, ``ray://<host>:<port>``
+_RAY_ADDRESS = re.compile(r"auto|(ray://)?[A-Za-z0-9_.-]+:[0-9]{1,5}")
+
+
 @dataclasses.dataclass
 class TrainConfig(Config):
     """The off-policy loop: environment, collector sizes, budget, checkpoints.
@@ -333,12 +338,25 @@ class TrainConfig(Config):
         keep_checkpoints: how many complete checkpoints to keep.
         progress_bar: show a tqdm bar.
         collector: TorchRL's collection backend: ``"direct"`` (default: one ``Collector`` in
-            the training process) or ``"process"`` (``Collector(backend="process")``, a
+            the training process), ``"process"`` (``Collector(backend="process")``, a
             ``MultiSyncCollector``: ``num_collectors`` worker processes, each with its own env
             of ``num_envs / num_collectors`` battles, the policy's weights pushed to them
-            before every collection). Resume is exact only for ``"direct"`` (``docs/maddpg.md``,
-            "Collection backends").
-        num_collectors: worker processes of the ``"process"`` backend (``1`` with ``"direct"``).
+            before every collection) or ``"ray"`` (``Collector(backend="ray")``, a
+            ``RayCollector``: the same split over ``num_collectors`` Ray actors, on a local Ray
+            or the cluster of ``ray_address``; needs the ``ray`` package, the ``distributed``
+            extra). Resume is exact only for ``"direct"`` (``docs/maddpg.md``, "Collection
+            backends").
+        num_collectors: worker processes of the ``"process"`` backend, Ray actors of ``"ray"``
+            (``1`` with ``"direct"``).
+        ray_address: with ``collector = "ray"``: the Ray cluster to join, as ``ray.init(address=...)``
+            takes it (``"auto"``, ``"<host>:<port>"`` or ``"ray://<host>:<port>"``); ``None``
+            (default) starts a local Ray of ``num_collectors`` CPUs on the loopback interface,
+            without dashboard, that the trainer's ``close()`` stops again (a Ray the program
+            already started with ``ray.init`` is used as it is).
+        ray_gpus_per_collector: with ``collector = "ray"``: the GPUs each Ray actor reserves
+            (its ``ray.remote(num_gpus=...)``); ``None`` (default): ``1 / num_collectors`` with
+            a ``cuda`` device (the actors share one GPU), none otherwise. ``1`` puts every
+            actor on a GPU of its own, where the cluster has that many.
     """
 
     scenario: str = "train-1"
@@ -362,6 +380,8 @@ class TrainConfig(Config):
     progress_bar: bool = True
     collector: str = "direct"
     num_collectors: int = 1
+    ray_address: str | None = None
+    ray_gpus_per_collector: float | None = None
 
     def check(self) -> None:
         _check_scenario("scenario", self.scenario)
@@ -396,10 +416,27 @@ class TrainConfig(Config):
         check_range("checkpoint_every", self.checkpoint_every, 0)
         check_range("keep_checkpoints", self.keep_checkpoints, 1)
         check_device("device", self.device)
-        check_choice("collector", self.collector, ("direct", "process"))
+        check_choice("collector", self.collector, ("direct", "process", "ray"))
         check_range("num_collectors", self.num_collectors, 1)
         if self.collector == "direct" and self.num_collectors != 1:
-            raise ConfigError(f"num_collectors={self.num_collectors} needs collector = 'process' (the direct backend is one collector)")
+            raise ConfigError(
+                f"num_collectors={self.num_collectors} needs collector = 'process' or 'ray' (the direct backend is one collector)"
+            )
+        if self.ray_address is not None:
+            if self.collector != "ray":
+                raise ConfigError(f"ray_address={self.ray_address!r} needs collector = 'ray'")
+            if not _RAY_ADDRESS.fullmatch(self.ray_address):
+                raise ConfigError(
+                    f"ray_address={self.ray_address!r} is not a Ray address ('auto', '<host>:<port>' or 'ray://<host>:<port>')"
+                )
+        if self.ray_gpus_per_collector is not None:
+            if self.collector != "ray":
+                raise ConfigError(f"ray_gpus_per_collector={self.ray_gpus_per_collector} needs collector = 'ray'")
+            check_range("ray_gpus_per_collector", self.ray_gpus_per_collector, 0.0)
+            if self.ray_gpus_per_collector > 0 and not self.device.startswith("cuda"):
+                raise ConfigError(
+                    f"ray_gpus_per_collector={self.ray_gpus_per_collector} needs a cuda device (device={self.device!r})"
+                )
         if self.num_envs % self.num_collectors:
             raise ConfigError(
                 f"num_envs={self.num_envs} must be a multiple of num_collectors={self.num_collectors} (battles per worker)"

@@ -28,6 +28,7 @@ import collections
 import copy
 import functools
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -45,13 +46,15 @@ from uavswarm.checkpoint import (
     tensordict_from_plain,
     tensordict_to_plain,
 )
-from uavswarm.maddpg.config import RecipeConfig
+from uavswarm.config import ConfigError
+from uavswarm.maddpg.config import RecipeConfig, TrainConfig
 from uavswarm.maddpg.evaluation import EPISODE_KEYS, EvalResult, _base_env, episode_metrics, evaluate
 from uavswarm.maddpg.exploration import JointPolicy
 from uavswarm.maddpg.learner import MADDPGLearner
 from uavswarm.maddpg.replay_factory import make_replay_buffer, stored_transitions
 
-__all__ = ["MADDPGTrainer", "make_logger", "make_wandb_logger", "log_media", "close_logger", "arm_name"]
+__all__ = ["MADDPGTrainer", "make_logger", "make_wandb_logger", "log_media", "close_logger", "arm_name",
+           "ray_init_config", "ray_remote_config"]
 
 _CHECKPOINT_VERSION = 1
 
@@ -235,9 +238,11 @@ class MADDPGTrainer:
             raise TypeError(f"recipe must be a RecipeConfig, got {type(recipe).__name__}")
         self.recipe = recipe
         tcfg = recipe.train
+        if tcfg.collector == "ray":
+            _require_ray()  # before any work: a one-line ConfigError without the package
         self.device = torch.device(device if device is not None else tcfg.device)
         self.output_dir = Path(output_dir) if output_dir is not None else None
-        # a module-level partial, not a bound method: the "process" backend pickles it to its workers
+        # a module-level partial, not a bound method: the "process" and "ray" backends pickle it to their workers
         self._env_fn = env_fn or functools.partial(swarm_env, tcfg.scenario, str(self.device))
         torch.manual_seed(tcfg.seed)
 
@@ -267,22 +272,29 @@ class MADDPGTrainer:
             acting_policy = JointPolicy(*self._acting.values())
             noise_steps = list(self.learner.exploration_policy.module)[1:]  # shared noise state
             self._acting_policies = (acting_policy, JointPolicy(acting_policy, *noise_steps))
-        if tcfg.collector == "process":
-            # TorchRL's process backend (a MultiSyncCollector): each worker steps its own env of
-            # num_envs / num_collectors battles with a copy of the policy, whose weights (and the
-            # noise scale, a buffer of it) `collect` pushes to the workers before every batch
+        if tcfg.collector in ("process", "ray"):
+            # TorchRL's process backend (a MultiSyncCollector) or its Ray backend (a RayCollector
+            # of Ray actors): each worker steps its own env of num_envs / num_collectors battles
+            # with a copy of the policy, whose weights (and the noise scale, a buffer of it)
+            # `collect` pushes to the workers before every batch
             per_worker = tcfg.num_envs // tcfg.num_collectors
+            env_fns = [functools.partial(_collector_env, self._env_fn, per_worker, tcfg.seed + 1 + i)
+                       for i in range(tcfg.num_collectors)]
+            if tcfg.collector == "process":
+                backend = dict(backend="process", total_frames=-1)
+            else:  # the Ray backend counts down total_frames itself (-1 would end it at once)
+                backend = dict(backend="ray", total_frames=sys.maxsize, collector_class=_RayWorkerCollector,
+                               ray_init_config=ray_init_config(tcfg),
+                               remote_configs=ray_remote_config(tcfg, self.device))
             self.collector = Collector(
-                [functools.partial(_collector_env, self._env_fn, per_worker, tcfg.seed + 1 + i)
-                 for i in range(tcfg.num_collectors)],
+                env_fns,
                 self.exploration_policy,
-                backend="process",
                 num_collectors=tcfg.num_collectors,
                 sync=True,
                 frames_per_batch=tcfg.frames_per_batch,
-                total_frames=-1,
                 device=self.device,
                 init_random_frames=tcfg.init_random_frames or None,
+                **backend,
             )
         else:
             self.collector = Collector(
@@ -328,7 +340,11 @@ class MADDPGTrainer:
 
     # ------------------------------------------------------------------ pieces
     def close(self) -> None:
-        """Shut the collector down (the worker processes of the ``"process"`` backend); idempotent.
+        """Shut the collector down (the workers of the ``"process"`` and ``"ray"`` backends); idempotent.
+
+        With ``"ray"`` the Ray actors are killed, and a local Ray that the trainer started
+        (no ``train.ray_address``, no ``ray.init`` before) is shut down with them; a Ray the
+        program started, or a cluster joined through ``train.ray_address``, stays up.
 
         Examples:
             >>> # trainer.train(); trainer.close()
@@ -371,11 +387,11 @@ class MADDPGTrainer:
         if self._collector_iter is None:
             self._collector_iter = iter(self.collector)
         stored = []
-        process = self.recipe.train.collector == "process"
+        workers = self.recipe.train.collector != "direct"
         for _ in range(n_batches):
-            if process:  # the workers act with the current policy and noise scale
+            if workers:  # the workers act with the current policy and noise scale
                 self.collector.update_policy_weights_()
-            batch = next(self._collector_iter)  # (num_envs, T); (workers, battles per worker, T) from processes
+            batch = next(self._collector_iter)  # (num_envs, T); (workers, battles per worker, T) from workers
             if batch.ndim == 3:
                 batch = batch.reshape(-1, batch.shape[-1])
             flat = batch.reshape(-1)
@@ -822,7 +838,7 @@ def swarm_env(scenario: str, device: str, num_envs: int, seed: int) -> EnvBase:
     """The trainer's default env: ``SwarmEnv(scenario, num_envs=..., device=..., seed=...)``.
 
     A module-level function, so that ``functools.partial(swarm_env, scenario, device)`` pickles
-    (the ``"process"`` collector backend sends it to its workers).
+    (the ``"process"`` and ``"ray"`` collector backends send it to their workers).
 
     Args:
         scenario: scenario name; device: torch device; num_envs: battles; seed: env seed.
@@ -839,6 +855,81 @@ def swarm_env(scenario: str, device: str, num_envs: int, seed: int) -> EnvBase:
 def _collector_env(env_fn: Callable[[int, int], EnvBase], num_envs: int, seed: int) -> EnvBase:
     """A collector worker's env: ``env_fn(num_envs, seed)`` with TorchRL's ``InitTracker``."""
     return TransformedEnv(env_fn(num_envs, seed), InitTracker())
+
+
+# ---------------------------------------------------------------------------- the Ray backend
+class _RayWorkerCollector(Collector):
+    """TorchRL's ``Collector`` as a Ray actor, with a one-line ``repr``.
+
+    Ray names an actor's log lines after its ``repr`` and prints that at the actor's start:
+    ``Collector``'s own, of the env and the whole policy, would put a hundred lines per actor
+    into the program's output.
+    """
+
+    def __repr__(self) -> str:
+        return f"SwarmCollector(worker={self.worker_idx})"
+
+
+def _require_ray() -> None:
+    try:
+        import ray  # noqa: F401  (only with train.collector = "ray")
+    except ImportError:
+        raise ConfigError(
+            "train.collector='ray' needs the ray package: pip install 'uavswarm[distributed]' (or use collector 'process')"
+        ) from None
+
+
+def ray_init_config(train: TrainConfig) -> dict[str, Any]:
+    """The ``ray.init`` arguments of the ``"ray"`` collector backend for a ``[train]`` table.
+
+    With ``train.ray_address`` only that address (the cluster brings its own resources);
+    otherwise a small local Ray: ``num_collectors`` CPUs (one per collector actor), no
+    dashboard, its services on the loopback interface. TorchRL's ``RayCollector`` calls
+    ``ray.init`` with these only when Ray is not running yet in the process.
+
+    Args:
+        train: the recipe's ``[train]`` table.
+
+    Returns:
+        The keyword arguments for ``ray.init``.
+
+    Examples:
+        >>> from uavswarm.maddpg.config import TrainConfig
+        >>> ray_init_config(TrainConfig(collector="ray", num_collectors=2))["num_cpus"]
+        2
+        >>> ray_init_config(TrainConfig(collector="ray", ray_address="10.0.0.5:6379"))
+        {'address': '10.0.0.5:6379'}
+    """
+    if train.ray_address is not None:
+        return {"address": train.ray_address}
+    return {"num_cpus": train.num_collectors, "include_dashboard": False, "_node_ip_address": "127.0.0.1"}
+
+
+def ray_remote_config(train: TrainConfig, device: str | torch.device) -> dict[str, Any]:
+    """The resources each Ray collector actor asks for (its ``ray.remote`` options).
+
+    One CPU; GPUs: ``train.ray_gpus_per_collector``, by default ``1 / num_collectors`` with a
+    ``cuda`` device (the actors share one GPU, where Ray points each actor's ``cuda:0``) and
+    none otherwise. No memory reservation (TorchRL's default asks 2 GiB per actor).
+
+    Args:
+        train: the recipe's ``[train]`` table.
+        device: the trainer's torch device, on which the actors run env and policy.
+
+    Returns:
+        The keyword arguments for ``ray.remote`` of every actor.
+
+    Examples:
+        >>> from uavswarm.maddpg.config import TrainConfig
+        >>> ray_remote_config(TrainConfig(collector="ray", num_collectors=2), "cpu")
+        {'num_cpus': 1, 'num_gpus': 0}
+        >>> ray_remote_config(TrainConfig(collector="ray", num_collectors=4), "cuda")
+        {'num_cpus': 1, 'num_gpus': 0.25}
+    """
+    gpus = train.ray_gpus_per_collector
+    if gpus is None:
+        gpus = 1 / train.num_collectors if torch.device(device).type == "cuda" else 0
+    return {"num_cpus": 1, "num_gpus": gpus}
 
 
 # ---------------------------------------------------------------------------- env state
