@@ -28,6 +28,7 @@ import collections
 import copy
 import functools
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -238,6 +239,7 @@ class MADDPGTrainer:
             raise TypeError(f"recipe must be a RecipeConfig, got {type(recipe).__name__}")
         self.recipe = recipe
         tcfg = recipe.train
+        self._ray_started = False  # whether this trainer called ray.init (and close() ray.shutdown)
         if tcfg.collector == "ray":
             _require_ray()  # before any work: a one-line ConfigError without the package
         self.device = torch.device(device if device is not None else tcfg.device)
@@ -283,19 +285,23 @@ class MADDPGTrainer:
             if tcfg.collector == "process":
                 backend = dict(backend="process", total_frames=-1)
             else:  # the Ray backend counts down total_frames itself (-1 would end it at once)
+                self._ray_started = _init_ray(tcfg)
                 backend = dict(backend="ray", total_frames=sys.maxsize, collector_class=_RayWorkerCollector,
-                               ray_init_config=ray_init_config(tcfg),
                                remote_configs=ray_remote_config(tcfg, self.device))
-            self.collector = Collector(
-                env_fns,
-                self.exploration_policy,
-                num_collectors=tcfg.num_collectors,
-                sync=True,
-                frames_per_batch=tcfg.frames_per_batch,
-                device=self.device,
-                init_random_frames=tcfg.init_random_frames or None,
-                **backend,
-            )
+            try:
+                self.collector = Collector(
+                    env_fns,
+                    self.exploration_policy,
+                    num_collectors=tcfg.num_collectors,
+                    sync=True,
+                    frames_per_batch=tcfg.frames_per_batch,
+                    device=self.device,
+                    init_random_frames=tcfg.init_random_frames or None,
+                    **backend,
+                )
+            except BaseException:
+                self._shutdown_ray()
+                raise
         else:
             self.collector = Collector(
                 self.env,
@@ -342,9 +348,10 @@ class MADDPGTrainer:
     def close(self) -> None:
         """Shut the collector down (the workers of the ``"process"`` and ``"ray"`` backends); idempotent.
 
-        With ``"ray"`` the Ray actors are killed, and a local Ray that the trainer started
-        (no ``train.ray_address``, no ``ray.init`` before) is shut down with them; a Ray the
-        program started, or a cluster joined through ``train.ray_address``, stays up.
+        With ``"ray"`` the Ray actors are killed; where the trainer called ``ray.init`` itself
+        (no Ray was running in the program), ``ray.shutdown()`` follows: a local Ray it
+        started stops, a cluster joined through ``train.ray_address`` is left (it keeps
+        running). A Ray the program started before stays as it is.
 
         Examples:
             >>> # trainer.train(); trainer.close()
@@ -352,7 +359,18 @@ class MADDPGTrainer:
         if getattr(self, "_closed", False):
             return
         self._closed = True
-        self.collector.shutdown()
+        try:
+            self.collector.shutdown()
+        finally:
+            self._shutdown_ray()
+
+    def _shutdown_ray(self) -> None:
+        if self._ray_started:
+            import ray
+
+            self._ray_started = False
+            if ray.is_initialized():
+                ray.shutdown()
 
     @property
     def policy(self):
@@ -879,13 +897,48 @@ def _require_ray() -> None:
         ) from None
 
 
+def _init_ray(train: TrainConfig) -> bool:
+    """``ray.init(**ray_init_config(train))`` unless Ray already runs in the program; whether it ran.
+
+    A local Ray comes up on the loopback interface. Ray turns ``_node_ip_address="127.0.0.1"``
+    into the machine's reachable address wherever it supports clusters (Linux) and binds its
+    servers to that address; only with ``ray._private.ray_constants.ENABLE_RAY_CLUSTER`` off
+    (what ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` gives at import) does it keep the loopback
+    address, so both are set while ``ray.init`` starts the local Ray's processes.
+    """
+    import ray
+
+    if ray.is_initialized():
+        return False
+    config = ray_init_config(train)
+    if "address" in config:
+        ray.init(**config)
+        return True
+    from ray._private import ray_constants
+
+    var, saved_env, saved = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", os.environ.get("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"), None
+    try:
+        saved = ray_constants.ENABLE_RAY_CLUSTER
+        ray_constants.ENABLE_RAY_CLUSTER = False
+        os.environ[var] = "0"  # the local Ray's processes, started by ray.init, inherit it
+        ray.init(**config)
+    finally:
+        if saved is not None:
+            ray_constants.ENABLE_RAY_CLUSTER = saved
+        if saved_env is None:
+            os.environ.pop(var, None)
+        else:
+            os.environ[var] = saved_env
+    return True
+
+
 def ray_init_config(train: TrainConfig) -> dict[str, Any]:
     """The ``ray.init`` arguments of the ``"ray"`` collector backend for a ``[train]`` table.
 
     With ``train.ray_address`` only that address (the cluster brings its own resources);
     otherwise a small local Ray: ``num_collectors`` CPUs (one per collector actor), no
-    dashboard, its services on the loopback interface. TorchRL's ``RayCollector`` calls
-    ``ray.init`` with these only when Ray is not running yet in the process.
+    dashboard, its servers on the loopback address ``127.0.0.1``. The trainer calls
+    ``ray.init`` with these only when Ray is not running yet in the program.
 
     Args:
         train: the recipe's ``[train]`` table.
