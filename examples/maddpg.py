@@ -66,12 +66,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "training scenario (train.eval_every; the last policy when none ran; default), or the "
                         "last one (with the recipe's policy gate: the incumbent the trainer acts with)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--collector", choices=("direct", "process"), default=None,
-                   help="TorchRL collection backend: direct (one collector in this process) or process "
-                        "(worker processes, --num-collectors of them; default: the recipe's train.collector)")
+    p.add_argument("--collector", choices=("direct", "process", "ray"), default=None,
+                   help="TorchRL collection backend: direct (one collector in this process), process "
+                        "(worker processes, --num-collectors of them) or ray (Ray actors, --num-collectors of "
+                        "them, on a local Ray or the recipe's train.ray_address cluster; needs pip install "
+                        "'uavswarm[distributed]'); default: the recipe's train.collector")
     p.add_argument("--num-collectors", type=int, default=None,
-                   help="worker processes of --collector process (default: the recipe's train.num_collectors, "
-                        "or 2 with --collector process)")
+                   help="worker processes of --collector process, Ray actors of --collector ray (default: the "
+                        "recipe's train.num_collectors, or 2 with --collector process or ray)")
     return p
 
 
@@ -91,7 +93,7 @@ def main(argv=None) -> int:
     try:
         recipe = load_recipe(args.recipe)
         num_collectors = args.num_collectors
-        if num_collectors is None and args.collector == "process" and recipe.train.num_collectors == 1:
+        if num_collectors is None and args.collector in ("process", "ray") and recipe.train.num_collectors == 1:
             num_collectors = 2
         if args.collector == "direct" and num_collectors is None:
             num_collectors = 1
@@ -118,7 +120,7 @@ def main(argv=None) -> int:
     try:
         trainer.train(progress=not args.no_progress)
     finally:
-        trainer.close()  # the collector's worker processes, if any
+        trainer.close()  # the collector's worker processes or Ray actors, if any
     policy, which = trainer.policy, "the last policy"
     if args.policy == "best":
         if trainer.best is None:

@@ -93,3 +93,34 @@ def test_process_collector_trains_the_smoke_recipe_end_to_end(tmp_path):
     bad = _run("--recipe", str(ROOT / "recipes" / "maddpg_smoke.toml"), "--output-dir", str(tmp_path / "bad"),
                "--collector", "process", "--num-collectors", "3")
     assert bad.returncode == 2 and "num_envs=8 must be a multiple of num_collectors=3" in bad.stderr
+
+
+def test_ray_collector_trains_the_smoke_recipe_end_to_end(tmp_path):
+    """``--collector ray --num-collectors 2``: TorchRL's Ray backend (a local Ray the trainer
+    starts and stops) trains, evaluates and exits cleanly."""
+    pytest.importorskip("ray")
+    out = tmp_path / "run"
+    proc = _run("--recipe", str(ROOT / "recipes" / "maddpg_smoke.toml"), "--output-dir", str(out), "--frames", "256",
+                "--eval-battles", "4", "--no-progress", "--no-baselines", "--no-gif",
+                "--collector", "ray", "--num-collectors", "2", timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (out / "eval.md").read_text().startswith("# maddpg_smoke: Table 4 metrics after 256 frames")
+    assert "Started a local Ray instance" in proc.stderr
+
+
+def test_ray_collector_without_ray_is_a_one_line_error(tmp_path):
+    """Where ``import ray`` fails, ``--collector ray`` is a usage error naming the extra, before any training."""
+    hide = tmp_path / "no_ray"
+    hide.mkdir()
+    # as if ray were not installed: import ray fails, importlib.util.find_spec("ray") is None
+    (hide / "sitecustomize.py").write_text('import sys\nsys.modules["ray"] = None\n')
+    env = {**os.environ, "OMP_NUM_THREADS": "1",
+           "PYTHONPATH": os.pathsep.join([str(hide), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    proc = subprocess.run([sys.executable, str(EXAMPLE), "--recipe", str(ROOT / "recipes" / "maddpg_smoke.toml"),
+                           "--output-dir", str(tmp_path / "run"), "--collector", "ray"],
+                          capture_output=True, text=True, timeout=120, env=env, cwd=ROOT)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert proc.stderr.strip().splitlines()[-1] == (
+        "maddpg.py: error: train.collector='ray' needs the ray package: pip install "
+        "'uavswarm[distributed]' (or use collector 'process')")
+    assert not (tmp_path / "run" / "checkpoints").exists()
