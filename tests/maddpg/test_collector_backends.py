@@ -2,11 +2,14 @@
 
 Two worker processes, each with its own 4-battle env: exact frame counts, the policy's weights
 and noise scale reach the workers before every batch, checkpoints, clean shutdown, and the
-recipe keys' validation.
+recipe keys' validation of every backend (``"ray"`` included; its runs are in
+``test_collector_ray.py``), with the error of ``"ray"`` without the ``ray`` package.
 """
 
 from __future__ import annotations
 
+import re
+import sys
 from pathlib import Path
 
 import pytest
@@ -85,12 +88,36 @@ def test_checkpoint_round_trip_and_shutdown(tmp_path):
 
 
 @pytest.mark.parametrize("bad, message", [
-    (dict(collector="direct", num_collectors=2), "num_collectors=2 needs collector = 'process'"),
+    (dict(collector="direct", num_collectors=2), "num_collectors=2 needs collector = 'process' or 'ray'"),
     (dict(collector="process", num_collectors=3), "num_envs=8 must be a multiple of num_collectors=3"),
-    (dict(collector="ray"), "collector"),
+    (dict(collector="ray", num_collectors=3), "num_envs=8 must be a multiple of num_collectors=3"),
+    (dict(collector="rpc"), "collector='rpc' is not one of 'direct', 'process', 'ray'"),
     (dict(num_collectors=0), "num_collectors"),
+    (dict(collector="process", num_collectors=2, ray_address="auto"), "ray_address='auto' needs collector = 'ray'"),
+    (dict(collector="ray", ray_address="head node"), "ray_address='head node' is not a Ray address"),
+    (dict(collector="ray", ray_address=""), "ray_address='' is not a Ray address"),
+    (dict(collector="direct", ray_gpus_per_collector=1.0), "ray_gpus_per_collector=1.0 needs collector = 'ray'"),
+    (dict(collector="ray", ray_gpus_per_collector=-0.5), "ray_gpus_per_collector"),
+    (dict(collector="ray", ray_gpus_per_collector=1.0), "ray_gpus_per_collector=1.0 needs a cuda device"),
 ])
 def test_bad_backend_settings_fail_before_work(bad, message):
     recipe = load_recipe(ROOT / "recipes" / "maddpg_smoke.toml")
-    with pytest.raises(ConfigError, match=message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
         recipe.replace(train=recipe.train.replace(**bad))
+
+
+@pytest.mark.parametrize("address", ["auto", "10.0.0.5:6379", "ray://head.cluster:10001", "localhost:6379"])
+def test_ray_addresses_that_validate(address):
+    recipe = load_recipe(ROOT / "recipes" / "maddpg_smoke.toml")
+    train = recipe.train.replace(collector="ray", num_collectors=2, ray_address=address)
+    assert train.ray_address == address
+
+
+def test_ray_backend_without_the_ray_package_is_a_one_line_error(monkeypatch):
+    """collector = "ray" where ``import ray`` fails: a ConfigError naming the extra, raised
+    by the trainer's constructor before it builds anything (the recipe itself validates)."""
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    recipe = load_recipe(ROOT / "recipes" / "maddpg_smoke.toml")
+    recipe = recipe.replace(train=recipe.train.replace(collector="ray", num_collectors=2, progress_bar=False))
+    with pytest.raises(ConfigError, match=r"^train\.collector='ray' needs the ray package: pip install 'uavswarm\[distributed\]'"):
+        MADDPGTrainer(recipe)

@@ -1,0 +1,126 @@
+"""TorchRL's Ray collector backend under MADDPGTrainer (``train.collector = "ray"``).
+
+One local Ray of 2 CPUs for the module, which the module's trainer joins: two Ray actors
+(one CPU each), each with its own 4-battle env; exact frame counts, the policy's weights and
+noise scale reach the actors before every batch, and close() kills the actors and leaves that
+Ray running (the last of these tests). A trainer that finds no Ray running starts a local one
+on the loopback address and close() stops it again (in a fresh interpreter). Skipped without
+the ``ray`` package (the ``distributed`` extra); the recipe keys' validation and the error
+without ``ray`` are in ``test_collector_backends.py``.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+ray = pytest.importorskip("ray")
+
+from uavswarm.maddpg.config import load_recipe  # noqa: E402
+from uavswarm.maddpg.trainer import MADDPGTrainer  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _recipe(**train):
+    recipe = load_recipe(ROOT / "recipes" / "maddpg_smoke.toml")
+    train = {"num_collectors": 2, **train}
+    return recipe.replace(train=recipe.train.replace(collector="ray", progress_bar=False, **train))
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
+    yield
+    if started:
+        ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def trainer(local_ray):
+    run = MADDPGTrainer(_recipe())
+    yield run
+    run.close()
+
+
+def test_ray_backend_collects_exact_frames_and_trains(trainer):
+    """Every collection is frames_per_batch transitions from both actors' battles, stored as
+    (battles · T) flat transitions; training steps run on them."""
+    per_batch = trainer.recipe.train.frames_per_batch
+    before = trainer.frames
+    data = trainer.collect()
+    assert data.shape == (per_batch,) and trainer.frames == before + per_batch
+    assert len(trainer.collector.remote_collectors) == 2
+    trainer.train(frames=2 * per_batch, progress=False)
+    assert trainer.frames == before + 3 * per_batch and trainer.learner.num_updates > 0
+    assert len(trainer.replay_buffer) == 3 * per_batch
+    assert trainer.collector.collected_frames == 3 * per_batch
+
+
+def test_actors_act_with_the_pushed_weights_and_noise_scale(trainer):
+    """With the noise scale set to 0 and new actor weights in the training process, the next
+    batch's actions are exactly what the (new) deterministic policy gives on its observations."""
+    with torch.no_grad():
+        for p in trainer.learner.actors.parameters():
+            p.add_(torch.randn_like(p) * 0.3)
+        for noise in trainer.learner.noises.values():
+            noise.eps.fill_(0.0)
+    data = trainer.collect()
+    obs = data.select(*[(g, "observation") for g in trainer.groups]).clone()
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        expected = trainer.policy(obs)
+    for g in trainer.groups:
+        torch.testing.assert_close(data[g, "action"], expected[g, "action"], rtol=0, atol=1e-6)
+
+
+def test_close_kills_the_actors_and_leaves_a_running_ray_up(trainer):
+    """close() ends the trainer's Ray actors (and TorchRL's weight-sync rendezvous actor),
+    keeps the Ray the program started, and is idempotent. (Closes the module's trainer: the
+    last test of it; its 2 actors hold the module Ray's 2 CPUs, so no second trainer fits.)"""
+    actors = list(trainer.collector.remote_collectors)
+    assert len(actors) == 2 and all(ray.get([a.__ray_ready__.remote() for a in actors], timeout=60))
+    assert any(a["name"].startswith("torchrl_weight_sync") for a in ray.util.list_named_actors(all_namespaces=True))
+    trainer.close()
+    for actor in actors:
+        with pytest.raises(ray.exceptions.RayActorError):
+            ray.get(actor.__ray_ready__.remote(), timeout=60)
+    named = [a["name"] for a in ray.util.list_named_actors(all_namespaces=True)]
+    assert not [n for n in named if n.startswith("torchrl_weight_sync")], named
+    assert ray.is_initialized()
+    trainer.close()  # idempotent
+
+
+_OWN_RAY = """
+import ray
+from uavswarm.maddpg.config import load_recipe
+from uavswarm.maddpg.trainer import MADDPGTrainer
+recipe = load_recipe("recipes/maddpg_smoke.toml")
+recipe = recipe.replace(train=recipe.train.replace(collector="ray", num_collectors=1, progress_bar=False))
+assert not ray.is_initialized()
+run = MADDPGTrainer(recipe)
+run.collect()
+res = ray.cluster_resources()
+print("started", ray.is_initialized(), res.get("CPU"), ray.util.get_node_ip_address(),
+      ray.nodes()[0]["NodeManagerAddress"], ray.get_runtime_context().gcs_address.split(":")[0])
+run.close()
+print("after close", ray.is_initialized())
+"""
+
+
+def test_a_trainer_without_a_running_ray_starts_a_small_local_one_and_stops_it():
+    """No Ray running and no train.ray_address: the trainer starts a local Ray of num_collectors
+    CPUs whose servers are on the loopback address, and close() shuts it down."""
+    proc = subprocess.run([sys.executable, "-c", _OWN_RAY], capture_output=True, text=True, timeout=300, cwd=ROOT,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.splitlines()
+    assert "started True 1.0 127.0.0.1 127.0.0.1 127.0.0.1" in lines, proc.stdout
+    assert lines[-1] == "after close False", proc.stdout
