@@ -2,8 +2,8 @@
 
 One local Ray of 2 CPUs for the module, which the module's trainer joins: two Ray actors
 (one CPU each), each with its own 4-battle env; exact frame counts, the policy's weights and
-noise scale reach the actors before every batch, and close() kills the actors and leaves that
-Ray running (the last of these tests). A trainer that finds no Ray running starts a local one
+noise scale reach the actors before every batch, checkpoints, and close() kills the actors
+and leaves that Ray running (the last of these tests). A trainer that finds no Ray running starts a local one
 on the loopback address and close() stops it again (in a fresh interpreter). Skipped without
 the ``ray`` package (the ``distributed`` extra); the recipe keys' validation and the error
 without ``ray`` are in ``test_collector_backends.py``.
@@ -79,6 +79,22 @@ def test_actors_act_with_the_pushed_weights_and_noise_scale(trainer):
         expected = trainer.policy(obs)
     for g in trainer.groups:
         torch.testing.assert_close(data[g, "action"], expected[g, "action"], rtol=0, atol=1e-6)
+
+
+def test_checkpoint_round_trip(trainer, tmp_path):
+    """A checkpoint of a Ray-backend run restores the learner and counters; the actors go on
+    with the battles they have (those are not in the checkpoint)."""
+    path = trainer.save_checkpoint(tmp_path / "ckpt")
+    frames, updates = trainer.frames, trainer.learner.num_updates
+    weights = {k: v.clone() for k, v in trainer.learner.state_dict().items()}
+    trainer.train(frames=trainer.recipe.train.frames_per_batch, progress=False)
+    assert trainer.learner.num_updates > updates
+    trainer.load_checkpoint(path)
+    assert trainer.frames == frames and trainer.learner.num_updates == updates
+    for k, v in trainer.learner.state_dict().items():
+        assert torch.equal(v, weights[k]), k
+    trainer.collect()
+    assert trainer.frames == frames + trainer.recipe.train.frames_per_batch
 
 
 def test_close_kills_the_actors_and_leaves_a_running_ray_up(trainer):

@@ -761,8 +761,8 @@ class MADDPGTrainer:
     def state_dict(self) -> dict[str, Any]:
         """Everything but the replay buffer, as plain data (``weights_only``-loadable).
 
-        With the ``"process"`` collector backend the battles in flight live in the workers and
-        are not saved (``collector``, ``carrier`` and ``env`` are ``None``).
+        With the ``"process"`` and ``"ray"`` collector backends the battles in flight live in the
+        workers and are not saved (``collector``, ``carrier`` and ``env`` are ``None``).
         """
         direct = self.recipe.train.collector == "direct"
         return {
@@ -842,7 +842,7 @@ class MADDPGTrainer:
                 self.collector._carrier = tensordict_from_plain(state["carrier"], device=self.device)
             else:
                 self.collector.reset()  # battles in flight cannot be restored: start new ones
-        # with the "process" backend the workers keep their battles (a resumed run starts from
+        # with the "process" and "ray" backends the workers keep their battles (a resumed run starts from
         # the workers' current ones: the learner, replay, counters and RNG are restored exactly)
         self._collector_iter = None
         self.best = state.get("best")
