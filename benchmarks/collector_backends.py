@@ -1,12 +1,14 @@
-"""What TorchRL's process collector backend buys on this machine: frames/s, direct vs processes.
+"""What TorchRL's process and Ray collector backends buy on this machine: frames/s against direct.
 
 Runs the default MADDPG recipe's trainer (64 battles, 1,024 frames per batch, 32 updates per
-batch) with ``train.collector = "direct"`` and with ``"process"`` at 1 and 2 worker
-processes, and reports per backend the frames/s of collection alone (``trainer.collect``) and
-of whole iterations (collect + 32 updates), wall clock, medians over ``--iterations``
-iterations after 2 warm-up ones. The worker processes' CPU time is not the training
-process's, so only the wall clock is comparable: run it on an otherwise idle machine. With
-``--threads 1`` (default) every process uses one torch thread.
+batch) with ``train.collector = "direct"``, with ``"process"`` at 1 and 2 worker processes and
+with ``"ray"`` at 1 and 2 Ray actors (each on a local Ray of that many CPUs that the trainer
+starts and stops; the Ray rows are left out without the ``ray`` package), and reports per
+backend the frames/s of collection alone (``trainer.collect``) and of whole iterations
+(collect + 32 updates), wall clock, medians over ``--iterations`` iterations after 2 warm-up
+ones. The workers' CPU time is not the training process's, so only the wall clock is
+comparable: run it on an otherwise idle machine. With ``--threads 1`` (default) the training
+process uses one torch thread (and Ray gives each actor one).
 
 Run::
 
@@ -30,7 +32,14 @@ if str(ROOT) not in sys.path:
 from uavswarm.maddpg.config import DEFAULT_RECIPE, load_recipe  # noqa: E402
 from uavswarm.maddpg.trainer import MADDPGTrainer  # noqa: E402
 
-BACKENDS = {"direct": ("direct", 1), "process x1": ("process", 1), "process x2": ("process", 2)}
+BACKENDS = {"direct": ("direct", 1), "process x1": ("process", 1), "process x2": ("process", 2),
+            "ray x1": ("ray", 1), "ray x2": ("ray", 2)}
+
+
+def _has_ray() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("ray") is not None
 
 
 def measure(name: str, iterations: int, num_envs: int) -> tuple[float, float]:
@@ -68,7 +77,10 @@ def main(argv=None) -> int:
     if args.iterations < 1 or args.num_envs < 2 or args.num_envs % 2:
         p.error("--iterations must be >= 1 and --num-envs an even number >= 2")
     torch.set_num_threads(args.threads)
-    rows = {name: measure(name, args.iterations, args.num_envs) for name in BACKENDS}
+    names = [name for name, (backend, _) in BACKENDS.items() if backend != "ray" or _has_ray()]
+    if len(names) < len(BACKENDS):
+        print("no ray package: the ray rows are left out (pip install -e '.[distributed]')", file=sys.stderr)
+    rows = {name: measure(name, args.iterations, args.num_envs) for name in names}
     ref_c, ref_w = rows["direct"]
     print(f"\nDefault recipe, {args.num_envs} battles, 1,024 frames per batch, 32 updates per batch; "
           f"medians of {args.iterations} iterations, wall clock\n")
