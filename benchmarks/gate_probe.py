@@ -18,12 +18,23 @@ probe separates the two questions that matter there, on one shared starting poin
    with the gate on, and reports the accepted candidates, the best gate score and the
    incumbent's success on three fresh seeds (1, 2, 3; ``--battles`` battles each), which the
    gate never selected on.
+4. ``--drift``: where do the gradient steps take a candidate from the incumbent? For each
+   actor learning rate of ``--drift-lrs`` (``0``: the critics train, the actors do not), it
+   restores the checkpoint, starts the candidate at the incumbent and trains
+   ``--drift-iterations`` iterations (collection and the recipe's gradient steps, no gate).
+   Every 2 iterations the incumbent and the candidate play the same ``--drift-battles``
+   fresh battles (one batched env, seeds 4242 + k), and the candidate's actions on the
+   replay's first 20,000 observations are compared with the incumbent's: the mean shift of
+   every motion column per group, and the share of attack UAVs whose target changes. So a
+   candidate that loses the incumbent's wins along a consistent direction of the critic's
+   action gradient, rather than by noise, shows.
 
 Run (two seeds at a time fit the 2 cores)::
 
     OMP_NUM_THREADS=1 python benchmarks/gate_probe.py --seed 1 --minutes 4 \
         --variant 2:1e-4 --variant 1:1e-4 --variant 2:3e-6 --variant 1:1e-5
     OMP_NUM_THREADS=1 python benchmarks/gate_probe.py --seed 1 --perturb --no-variants
+    OMP_NUM_THREADS=1 python benchmarks/gate_probe.py --seed 21 --win 50 --drift --no-variants
 """
 
 from __future__ import annotations
@@ -40,6 +51,7 @@ from tensordict.nn import TensorDictSequential
 from uavswarm.envs import SwarmEnv
 from uavswarm.maddpg.config import load_recipe
 from uavswarm.maddpg.evaluation import evaluate
+from uavswarm.maddpg.population import evaluate_population
 from uavswarm.maddpg.trainer import MADDPGTrainer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -144,6 +156,48 @@ def run_variant(recipe, scenario: str, checkpoint: Path, every: int, lr: float, 
     return line
 
 
+def drift(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, battles: int) -> list[str]:
+    """Train a candidate from the checkpoint's incumbent with actor lr ``lr`` (no gate); table rows.
+
+    Every 2 iterations: incumbent and candidate success on the same fresh ``battles`` battles,
+    the mean shift of each group's motion columns on the replay's first 20,000 observations and
+    the share of changed attack targets there.
+    """
+    trainer = _trainer(recipe.replace(train=recipe.train.replace(gate_actor_lr=None)), scenario)
+    trainer.load_checkpoint(checkpoint)
+    trainer.learner.load_actor_state(trainer.incumbent)
+    for group in trainer.learner.actor_optimizer.param_groups:
+        group["lr"] = lr if lr > 0 else 0.0
+    observations = trainer.replay_buffer[: min(20_000, len(trainer.replay_buffer))]
+    incumbent = copy.deepcopy(trainer.learner.actors)
+
+    def actions(actors):
+        with torch.no_grad():
+            return {g: actors[g](observations.get((g, "observation"))) for g in trainer.groups}
+
+    before = actions(incumbent)
+    env = trainer._env_fn(2 * battles, 4242)
+    rows = []
+    for it in range(1, iterations + 1):
+        trainer.collect(recipe.train.frames_per_batch)
+        for _ in range(recipe.maddpg.updates_per_batch):
+            trainer.train_step()
+        if it % 2:
+            continue
+        inc, cand = evaluate_population(trainer.learner.actors, [trainer.incumbent, trainer.learner.actor_state()],
+                                        env, battles, 4242 + it)
+        after = actions(trainer.learner.actors)
+        shifts = []
+        for g in trainer.groups:
+            shift = (after[g][..., :2] - before[g][..., :2]).mean(dim=tuple(range(after[g].dim() - 1)))
+            shifts.append(f"{g} {shift[0]:+.3f} / {shift[1]:+.3f}")
+        flips = (after["attack"][..., 2:].argmax(-1) != before["attack"][..., 2:].argmax(-1)).float().mean()
+        rows.append(f"| {lr:g} | {trainer.learner.num_updates} | {float(inc.success_rate.mean):.1f} | "
+                    f"{float(cand.success_rate.mean):.1f} | {' · '.join(shifts)} | {100 * float(flips):.1f} |")
+        print(rows[-1], flush=True)
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--recipe", default=str(ROOT / "recipes" / "maddpg_rper_forget_ego_gated.toml"),
@@ -163,8 +217,16 @@ def main(argv=None) -> int:
     p.add_argument("--sigmas", type=float, nargs="+", default=[1e-4, 3e-4, 1e-3, 3e-3], help="noise stds for --perturb")
     p.add_argument("--draws", type=int, default=3, help="noise draws per std and group (default 3)")
     p.add_argument("--battles", type=int, default=64, help="battles per fresh-seed evaluation (default 64)")
+    p.add_argument("--drift", action="store_true",
+                   help="train candidates from the incumbent without a gate and measure where they go")
+    p.add_argument("--drift-lrs", type=float, nargs="+", default=[3e-6, 3e-7, 0.0],
+                   help="actor learning rates of --drift (0: the actors do not step; default 3e-6 3e-7 0)")
+    p.add_argument("--drift-iterations", type=int, default=8, help="iterations per --drift rate (default 8)")
+    p.add_argument("--drift-battles", type=int, default=256, help="battles per policy per --drift evaluation (default 256)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     args = p.parse_args(argv)
+    if args.drift and (args.drift_iterations < 2 or args.drift_battles < 1 or any(lr < 0 for lr in args.drift_lrs)):
+        p.error("--drift needs --drift-iterations >= 2, --drift-battles >= 1 and --drift-lrs >= 0")
     torch.set_num_threads(args.threads)
     recipe = load_recipe(args.recipe)
     if recipe.train.revert_margin is None:
@@ -179,6 +241,11 @@ def main(argv=None) -> int:
     print(f"# gate probe: {Path(args.recipe).name}, seed {args.seed}, start {checkpoint}", flush=True)
     if args.perturb:
         perturb(recipe, args.scenario, checkpoint, args.sigmas, args.draws, recipe.train.eval_battles)
+    if args.drift:
+        print("| actor lr | updates | incumbent % | candidate % | mean action shift (turn / acceleration) | attack targets changed % |\n"
+              "|---:|---:|---:|---:|---|---:|", flush=True)
+        for lr in args.drift_lrs:
+            drift(recipe, args.scenario, checkpoint, lr, args.drift_iterations, args.drift_battles)
     if not args.no_variants:
         print("| every | actor lr | gates | accepted (last scores) | best gate score | incumbent on seeds 1/2/3 | frames |\n"
               "|---:|---:|---:|---|---:|---|---:|", flush=True)

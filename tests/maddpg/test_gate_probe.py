@@ -71,3 +71,26 @@ def test_variant_lr_survives_a_restore(tmp_path):
     trainer.gate(_result(100.0))  # a new best
     assert trainer.gate(_result(0.0))  # rejected: restored
     assert {g["lr"] for g in trainer.learner.actor_optimizer.param_groups} == {3e-6}
+
+
+def test_drift_trains_candidates_from_the_incumbent_and_reports_them(tmp_path, capsys):
+    """--drift: one row per 2 iterations and rate; with actor lr 0 the candidate acts exactly as the
+    incumbent (no shift, no changed target, the same success on the shared battles)."""
+    probe = _module()
+    recipe = _gated_smoke(tmp_path)
+    ckpt = tmp_path / "start"
+    assert probe.main(["--recipe", str(recipe), "--win", "0", "--checkpoint", str(ckpt), "--no-variants", "--drift",
+                       "--drift-lrs", "1e-2", "0", "--drift-iterations", "2", "--drift-battles", "3"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 0.01 |") or line.startswith("| 0 |")]
+    assert len(rows) == 2
+    frozen = rows[1].strip("|").split("|")
+    assert frozen[2].strip() == frozen[3].strip()  # incumbent % == candidate %
+    assert "detect +0.000 / +0.000" in frozen[4].replace("-0.000", "+0.000") and frozen[5].strip() == "0.0"
+    moved = rows[0].strip("|").split("|")
+    assert "+0.000 / +0.000 · attack +0.000 / +0.000" not in moved[4].replace("-0.000", "+0.000")
+
+
+def test_drift_arguments_are_checked():
+    probe = _module()
+    with pytest.raises(SystemExit):
+        probe.main(["--drift", "--drift-iterations", "1", "--no-variants"])
