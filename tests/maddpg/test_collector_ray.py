@@ -1,12 +1,13 @@
 """TorchRL's Ray collector backend under MADDPGTrainer (``train.collector = "ray"``).
 
-One local Ray of 2 CPUs for the module, which the module's trainer joins: two Ray actors
-(one CPU each), each with its own 4-battle env; exact frame counts, the policy's weights and
-noise scale reach the actors before every batch, checkpoints, and close() kills the actors
-and leaves that Ray running (the last of these tests). A trainer that finds no Ray running starts a local one
-on the loopback address and close() stops it again (in a fresh interpreter). Skipped without
-the ``ray`` package (the ``distributed`` extra); the recipe keys' validation and the error
-without ``ray`` are in ``test_collector_backends.py``.
+One local Ray of 2 CPUs on the loopback address for the module, started by the module (as a
+program would), which the module's trainer joins: two Ray actors (one CPU each), each with its
+own 4-battle env; exact frame counts, the policy's weights and noise scale reach the actors
+before every batch, checkpoints, and close() kills the actors and leaves that Ray running (the
+last of these tests). A trainer that finds no Ray running starts a local one on the loopback
+address and close() stops it again (in a fresh interpreter). Skipped without the ``ray``
+package (the ``distributed`` extra); the recipe keys' validation and the error without
+``ray`` are in ``test_collector_backends.py``.
 """
 
 from __future__ import annotations
@@ -22,8 +23,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 ray = pytest.importorskip("ray")
 
-from uavswarm.maddpg.config import load_recipe  # noqa: E402
-from uavswarm.maddpg.trainer import MADDPGTrainer  # noqa: E402
+from uavswarm.maddpg.config import TrainConfig, load_recipe  # noqa: E402
+from uavswarm.maddpg.trainer import MADDPGTrainer, _init_ray  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -36,9 +37,8 @@ def _recipe(**train):
 
 @pytest.fixture(scope="module")
 def local_ray():
-    started = not ray.is_initialized()
-    if started:
-        ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
+    # the trainer's own ray.init for a local Ray: 2 CPUs, no dashboard, loopback only
+    started = _init_ray(TrainConfig(collector="ray", num_collectors=2))
     yield
     if started:
         ray.shutdown()
