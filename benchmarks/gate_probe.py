@@ -177,6 +177,7 @@ def drift(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, b
 
     before = actions(incumbent)
     env = trainer._env_fn(2 * battles, 4242)
+    env.random_blocks = 2  # both policies meet the same battles
     rows = []
     for it in range(1, iterations + 1):
         trainer.collect(recipe.train.frames_per_batch)

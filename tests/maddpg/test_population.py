@@ -10,7 +10,7 @@ from tests.maddpg.test_trainer import MAX_STEPS, _result, env_fn, small_recipe
 from uavswarm.config import ConfigError
 from uavswarm.envs import SwarmEnv
 from uavswarm.maddpg import population as pop
-from uavswarm.maddpg.evaluation import evaluate
+from uavswarm.maddpg.evaluation import evaluate, scripted_policy_module
 from uavswarm.maddpg.trainer import MADDPGTrainer
 
 
@@ -244,3 +244,22 @@ def test_champion_gate_runs_in_training_and_resumes(tmp_path):
     assert resumed.population_gates == 2
     for k, v in resumed._acting.state_dict().items():
         assert torch.equal(v, trainer._acting.state_dict()[k]), k
+
+
+@pytest.mark.parametrize("rule", ["paired", "champion"])
+def test_paired_gates_play_both_policies_on_the_same_battles(rule):
+    """The gate's env shares its random numbers between its two blocks (SwarmEnv.random_blocks):
+    one policy in both blocks (the scripted doctrine: battles with shots and hits) gets the same
+    outcomes battle by battle, and a candidate equal to the incumbent the incumbent's score."""
+    recipe = paired_recipe(rule=rule)
+    recipe = recipe.replace(train=recipe.train.replace(eval_battles=8))
+    trainer = MADDPGTrainer(recipe, env_fn=lambda n, seed: SwarmEnv("train-1", num_envs=n, seed=seed))
+    result, reverted = trainer.paired_gate()
+    env = trainer._population_env
+    assert env.random_blocks == 2 and not reverted
+    assert float(result.success_rate.mean) == trainer._last_incumbent_score
+    for blocks in (2, 1):
+        env.random_blocks = blocks
+        both = evaluate(scripted_policy_module, env=env, num_battles=16, seed=5)
+        same = all(torch.equal(v[:8], v[8:]) for v in both.per_battle.values())
+        assert same == (blocks == 2)

@@ -169,6 +169,12 @@ class SwarmEnv(EnvBase):
             as calling ``set_seed(seed)`` afterwards.
         record_events: add the per-step event record under ``"events"`` to every output (off
             by default; off, the step computes nothing for it).
+        random_blocks: ``k`` splits the battles into ``k`` equal blocks that share their random
+            numbers (common random numbers): battle ``i`` of every block starts from the same
+            draw at a full reset and gets the same uniforms at every step, so ``k`` policies
+            played in the ``k`` blocks from a full reset meet the same battles, and a
+            difference in their outcomes is the policies' alone (see :attr:`random_blocks`).
+            ``num_envs`` must be a multiple of it; default 1 (every battle its own draws).
         **overrides: :class:`~uavswarm.scenario.ScenarioConfig` fields to change; unknown
             keys, wrong types and out-of-range values raise
             :class:`~uavswarm.config.ConfigError`.
@@ -203,6 +209,7 @@ class SwarmEnv(EnvBase):
         device: torch.device | str = "cpu",
         seed: int | None = None,
         record_events: bool = False,
+        random_blocks: int = 1,
         **overrides,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -220,6 +227,8 @@ class SwarmEnv(EnvBase):
         #: whether every output carries the step's event record under ``"events"``
         self.record_events = record_events
         self._generator = torch.Generator(device=self.device)
+        self._random_rows: torch.Tensor | None = None
+        self.random_blocks = random_blocks
         self._set_scenario(cfg)
         self._make_specs()
         self._set_seed(seed)
@@ -236,8 +245,52 @@ class SwarmEnv(EnvBase):
         # put back: built with seed=s, the env's generator is where set_seed(s) puts it, so both
         # reset to the same battles (a random layout would otherwise consume the first draws).
         seeded = self._generator.get_state()
-        self.battle_state = initial_state(self.const, num_envs, self._generator)
+        self.battle_state = self._initial_battles()
         self._generator.set_state(seeded)
+
+    # ------------------------------------------------------------------ common random numbers
+    @property
+    def random_blocks(self) -> int:
+        """How many blocks of battles share their random numbers (1: none do).
+
+        With ``k`` blocks of ``n = num_envs / k`` battles, battle ``c·n + i`` is drawn as battle
+        ``i``: the same initial battle at every full reset (``reset()`` of all battles, the
+        battles before the first reset, :meth:`set_scenario`) and the same uniforms at every
+        step, for every block ``c``. A battle reset on its own (a partial reset) draws afresh,
+        so the blocks' battles stay paired until their first end. Settable (a positive
+        divisor of ``num_envs``); it takes effect from the next full reset and step.
+
+        Examples:
+            >>> env = SwarmEnv("train-1", num_envs=4, seed=0, random_blocks=2)
+            >>> def straight(td):  # one deterministic policy in both blocks
+            ...     td["detect", "action"] = torch.zeros(4, 4, 2)
+            ...     td["attack", "action"] = torch.zeros(4, 3, 8)
+            ...     return td
+            >>> td = env.rollout(100, straight)
+            >>> bool((td[:2]["next", "state"] == td[2:]["next", "state"]).all())
+            True
+            >>> env.random_blocks = 3
+            Traceback (most recent call last):
+            ...
+            uavswarm.config.ConfigError: random_blocks=3 must be a positive divisor of num_envs=4
+        """
+        return self._random_blocks
+
+    @random_blocks.setter
+    def random_blocks(self, blocks: int) -> None:
+        if isinstance(blocks, bool) or not isinstance(blocks, int) or blocks < 1 or self.num_envs % blocks:
+            raise ConfigError(f"random_blocks={blocks!r} must be a positive divisor of num_envs={self.num_envs}")
+        self._random_blocks = blocks
+        n = self.num_envs // blocks
+        self._random_rows = None if blocks == 1 else torch.arange(self.num_envs, device=self.device) % n
+
+    def _initial_battles(self) -> BattleState:
+        """``initial_state`` of every battle, one draw per battle of a block (:attr:`random_blocks`)."""
+        if self._random_rows is None:
+            return initial_state(self.const, self.num_envs, self._generator)
+        state = initial_state(self.const, self.num_envs // self._random_blocks, self._generator)
+        fields = {key: value.index_select(0, self._random_rows) for key, value in state._tensordict._tensordict.items()}
+        return state_from_fields(batch_size=torch.Size([self.num_envs]), device=self.device, **fields)
 
     # ------------------------------------------------------------------ scenario
     @property
@@ -268,7 +321,7 @@ class SwarmEnv(EnvBase):
                 f"sam_max_in_flight={cfg.sam_max_in_flight} differs from this env's {self._cfg.sam_max_in_flight}, "
                 "which sizes its event record: build a new SwarmEnv for it")
         self._set_scenario(cfg)
-        self.battle_state = initial_state(self.const, self.num_envs, self._generator)
+        self.battle_state = self._initial_battles()
         self._episode_return = torch.zeros(self.num_envs, device=self.device)
 
     # ------------------------------------------------------------------ battles in flight
@@ -404,7 +457,7 @@ class SwarmEnv(EnvBase):
         # Never in place: earlier outputs (e.g. ``alive``, ``("episode", "return")``) may be
         # views of the current tensors and must keep their values.
         if mask is None:
-            self.battle_state = initial_state(self.const, self.num_envs, self._generator)
+            self.battle_state = self._initial_battles()
             self._episode_return = torch.zeros(self.num_envs, device=self.device)
             return self._output(self.battle_state, false, false)
         rows = mask.nonzero().squeeze(1)
@@ -510,7 +563,11 @@ class SwarmEnv(EnvBase):
         # graph (e.g. ``env.rollout`` outside ``no_grad``) out of the battle state, where it would
         # otherwise grow with every step.
         detect_action, attack_action = self.check_actions(tensordict)
-        uniforms = torch.rand((self.num_envs, self._n_random), generator=self._generator, device=self.device)
+        if self._random_rows is None:
+            uniforms = torch.rand((self.num_envs, self._n_random), generator=self._generator, device=self.device)
+        else:
+            uniforms = torch.rand((self.num_envs // self._random_blocks, self._n_random), generator=self._generator,
+                                  device=self.device).index_select(0, self._random_rows)
         state, obs, gstate, reward, terminated, truncated, return_step, stats, events = self._step_fn(
             self.battle_state, detect_action, attack_action, uniforms, self.record_events
         )

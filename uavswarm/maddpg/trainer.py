@@ -656,7 +656,7 @@ class MADDPGTrainer:
         states = [self.incumbent, self.learner.actor_state(), *perturbed]
         seed = (tcfg.eval_seed if tcfg.eval_seed is not None else self.recipe.eval.seed) + self.population_gates
         if self._population_env is None or self._population_env.batch_size[0] != n * battles:
-            self._population_env = self._env_fn(n * battles, seed)
+            self._population_env = _paired_env(self._env_fn(n * battles, seed), n)
         results = evaluate_population(self.learner.actors, states, self._population_env, battles, seed,
                                       scratch=self._population_actors)
         self.population_gates += 1
@@ -705,7 +705,7 @@ class MADDPGTrainer:
         seed = (tcfg.eval_seed if tcfg.eval_seed is not None else self.recipe.eval.seed) + self.population_gates
         candidate = self.learner.actor_state()
         if self._population_env is None or self._population_env.batch_size[0] != 2 * battles:
-            self._population_env = self._env_fn(2 * battles, seed)
+            self._population_env = _paired_env(self._env_fn(2 * battles, seed), 2)
         incumbent, trained = evaluate_population(self.learner.actors, [self.incumbent, candidate], self._population_env,
                                                  battles, seed, scratch=self._population_actors)
         self.population_gates += 1
@@ -868,6 +868,20 @@ def swarm_env(scenario: str, device: str, num_envs: int, seed: int) -> EnvBase:
     from uavswarm.envs import SwarmEnv
 
     return SwarmEnv(scenario, num_envs=num_envs, device=device, seed=seed)
+
+
+def _paired_env(env: EnvBase, blocks: int) -> EnvBase:
+    """``env`` with common random numbers across ``blocks`` blocks of battles, where it has them.
+
+    The gate's evaluations play several policies in one batched env, one block of battles
+    each; a :class:`~uavswarm.envs.SwarmEnv` gives the blocks the same battles
+    (:attr:`~uavswarm.envs.SwarmEnv.random_blocks`), so the policies' scores differ by their
+    play alone. An env without that attribute (a user's ``env_fn``) is used as it is: its
+    blocks are different battles of the same seed.
+    """
+    if hasattr(env, "random_blocks"):
+        env.random_blocks = blocks
+    return env
 
 
 def _collector_env(env_fn: Callable[[int, int], EnvBase], num_envs: int, seed: int) -> EnvBase:
