@@ -168,7 +168,7 @@ def drift(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, b
     trainer.learner.load_actor_state(trainer.incumbent)
     for group in trainer.learner.actor_optimizer.param_groups:
         group["lr"] = lr if lr > 0 else 0.0
-    observations = trainer.replay_buffer[: min(20_000, len(trainer.replay_buffer))]
+    observations = trainer.replay_buffer[: min(20_000, len(trainer.replay_buffer))].clone()  # new data overwrite rows
     incumbent = copy.deepcopy(trainer.learner.actors)
 
     def actions(actors):
