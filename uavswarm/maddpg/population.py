@@ -8,7 +8,8 @@ improving on it. ``train.gate_population = P`` gives each gate evaluation ``P`` 
 candidates that do not depend on the critic: the incumbent with Gaussian noise on its actor
 parameters (``train.gate_sigma`` per parameter). All of them, the incumbent itself and the
 gradient candidate are played in one batched :class:`~uavswarm.envs.SwarmEnv` on the same
-fresh seed, ``eval_battles`` battles each; a perturbed candidate that beats both the
+fresh battles (one block of ``eval_battles`` battles each, with common random numbers across
+the blocks: ``SwarmEnv.random_blocks``); a perturbed candidate that beats both the
 incumbent and the gradient candidate on those battles becomes the incumbent, so the gate can
 select on the success rate itself, a (1 + λ) evolution strategy beside the gradient (measured
 on test-2 over five seeds it did not raise the success rate: ``docs/maddpg.md``, "A population
@@ -104,7 +105,8 @@ def evaluate_population(actors: nn.ModuleDict, states: Sequence[dict], env, batt
     Args:
         actors: the learner's actors (``{group: actor}``), copied to hold each state.
         states: actor states (:meth:`MADDPGLearner.actor_state`), one per policy.
-        env: a batched env of ``len(states) · battles`` battles (e.g. a ``SwarmEnv``).
+        env: a batched env of ``len(states) · battles`` battles (e.g. a ``SwarmEnv``; with
+            ``random_blocks = len(states)`` every state meets the same battles).
         battles: battles per state.
         seed: the env's seed for this evaluation.
         scratch: a list that keeps the actor copies between calls (filled on first use).

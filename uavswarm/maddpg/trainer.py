@@ -633,7 +633,8 @@ class MADDPGTrainer:
         The incumbent, the trained candidate (the learner's actors) and ``P`` copies of the
         incumbent with ``N(0, gate_sigma²)`` noise on their actor parameters play
         ``eval_battles`` noise-free battles each, in one batched env on the seed
-        ``eval_seed + k`` of the ``k``-th such gate (:mod:`uavswarm.maddpg.population`).
+        ``eval_seed + k`` of the ``k``-th such gate, the same battles for each of them
+        (``SwarmEnv.random_blocks``; :mod:`uavswarm.maddpg.population`).
         The best perturbed copy becomes the incumbent — and the learner's actors, which
         train on from it — when it scores above both the incumbent and the trained
         candidate on those battles; otherwise :meth:`gate` decides on the trained candidate
@@ -678,7 +679,10 @@ class MADDPGTrainer:
 
         The incumbent and the trained candidate (the learner's actors) play the same
         ``eval_battles`` noise-free battles each, in one batched env on the seed
-        ``eval_seed + k`` of the ``k``-th gate evaluation (fresh battles every time).
+        ``eval_seed + k`` of the ``k``-th gate evaluation (fresh battles every time), whose
+        two blocks share their random numbers (:attr:`SwarmEnv.random_blocks
+        <uavswarm.envs.SwarmEnv.random_blocks>`; an env from a user's ``env_fn`` without it
+        gives each policy different battles of that seed).
 
         * ``"paired"``: the candidate becomes the incumbent when its success rate is at least
           the incumbent's minus ``revert_margin``; otherwise it is restored to the incumbent,
