@@ -263,3 +263,35 @@ def test_paired_gates_play_both_policies_on_the_same_battles(rule):
         both = evaluate(scripted_policy_module, env=env, num_battles=16, seed=5)
         same = all(torch.equal(v[:8], v[8:]) for v in both.per_battle.values())
         assert same == (blocks == 2)
+
+
+def test_gate_lr_factor_config():
+    r = small_recipe()
+    with pytest.raises(ConfigError, match="gate_lr_factor=2.0 needs gate_rule 'paired' or 'champion'"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_lr_factor=2.0)
+    with pytest.raises(ConfigError, match="gate_lr_factor"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_rule="champion", gate_lr_factor=1.0)
+    assert r.train.replace(eval_every=1, revert_margin=5.0, gate_rule="champion", gate_lr_factor=2.0).gate_lr_factor == 2.0
+
+
+def test_gate_lr_factor_scales_the_actor_step_with_the_gates_verdicts(monkeypatch, tmp_path):
+    """Adopted: ×f (at most actor_lr); restored: ÷f (at least gate_actor_lr); in the band: kept.
+    The optimizer steps at that rate after every verdict and restore, and a resumed run keeps it."""
+    recipe = paired_recipe(margin=5.0, rule="champion")
+    recipe = recipe.replace(train=recipe.train.replace(gate_lr_factor=4.0, gate_actor_lr=recipe.maddpg.actor_lr / 20,
+                                                       checkpoint_every=1))
+    top = recipe.maddpg.actor_lr
+    trainer = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn)
+    verdicts = iter([(0.0, 0.0), (50.0, 30.0), (50.0, 47.0), (50.0, 20.0), (50.0, 20.0), (50.0, 60.0), (60.0, 70.0)])
+    monkeypatch.setattr(pop, "evaluate_population",
+                        lambda actors, states, env, battles, seed, scratch=None: [_result(x) for x in next(verdicts)])
+    expected = [top, top / 4, top / 4, top / 16, top / 20, top / 5, top * 4 / 5]
+    for lr in expected:
+        trainer.paired_gate()
+        assert trainer.gate_lr == pytest.approx(lr)
+        assert all(g["lr"] == pytest.approx(lr) for g in trainer.learner.actor_optimizer.param_groups)
+    trainer.collect(recipe.train.frames_per_batch)  # a checkpoint needs a stored transition
+    trainer.save_checkpoint()
+    resumed = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn, resume=True)
+    assert resumed.gate_lr == pytest.approx(expected[-1])
+    assert all(g["lr"] == pytest.approx(expected[-1]) for g in resumed.learner.actor_optimizer.param_groups)

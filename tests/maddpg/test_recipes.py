@@ -90,7 +90,8 @@ def test_population_recipe_is_the_gated_recipe_plus_its_population():
 def test_champion_recipe_is_the_gated_recipe_with_the_champion_gate():
     gated = load_recipe(RECIPES / "maddpg_rper_forget_ego_gated.toml")
     champion = load_recipe(RECIPES / "maddpg_rper_forget_ego_champion.toml")
-    assert champion.train == gated.train.replace(gate_rule="champion", revert_margin=5.0, eval_every=4, eval_battles=256)
+    assert champion.train == gated.train.replace(gate_rule="champion", revert_margin=5.0, eval_every=4, eval_battles=256,
+                                                     gate_actor_lr=1e-7, gate_lr_factor=2.0)
     for table in ("maddpg", "network", "exploration", "replay", "eval"):
         assert getattr(champion, table) == getattr(gated, table), table
 

@@ -314,6 +314,15 @@ class TrainConfig(Config):
             binds. Small steps around a winning incumbent keep candidates near it, so the gate
             can accept better ones instead of rejecting every candidate (``docs/maddpg.md``,
             "Small actor steps once the gate binds"). Needs ``revert_margin``.
+        gate_lr_factor: not in the paper (off with ``None``; needs ``gate_rule = "paired"`` or
+            ``"champion"``): the gate's verdicts set the actors' learning rate. It starts at
+            ``maddpg.actor_lr``; every adopted candidate multiplies it by this factor (at most
+            ``maddpg.actor_lr``), every restored one divides it (at least ``gate_actor_lr``, or
+            ``maddpg.actor_lr / 1000`` without it); a candidate in the champion gate's band
+            leaves it. So steps stay large while they keep winning and shrink where the critic's
+            gradient leads candidates off a winning policy (``MADDPGTrainer.paired_gate``;
+            ``docs/maddpg.md``, "The champion gate"). With it, ``gate_actor_lr`` is that floor
+            rather than the rate from the first rejection on.
         gate_population: not in the paper (off with ``0``): from the gate's first rejection on,
             at every gate evaluation this many more candidates, the incumbent with ``N(0, gate_sigma²)`` noise on each actor
             parameter, are played beside the incumbent and the trained candidate, all on the
@@ -372,6 +381,7 @@ class TrainConfig(Config):
     eval_seed: int | None = None
     revert_margin: float | None = None
     gate_actor_lr: float | None = None
+    gate_lr_factor: float | None = None
     gate_population: int = 0
     gate_sigma: float = 3e-4
     gate_rule: str = "best"
@@ -413,6 +423,11 @@ class TrainConfig(Config):
             raise ConfigError(f"gate_rule={self.gate_rule!r} needs revert_margin (the gate it scores for)")
         if self.gate_rule != "best" and self.gate_population:
             raise ConfigError(f"gate_rule={self.gate_rule!r} and gate_population={self.gate_population} are two gates; choose one")
+        if self.gate_lr_factor is not None:
+            check_range("gate_lr_factor", self.gate_lr_factor, 1.0, 1e3, low_open=True)
+            if self.gate_rule not in ("paired", "champion"):
+                raise ConfigError(f"gate_lr_factor={self.gate_lr_factor} needs gate_rule 'paired' or 'champion' "
+                                  f"(got {self.gate_rule!r})")
         check_range("checkpoint_every", self.checkpoint_every, 0)
         check_range("keep_checkpoints", self.keep_checkpoints, 1)
         check_device("device", self.device)

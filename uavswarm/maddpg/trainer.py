@@ -327,6 +327,8 @@ class MADDPGTrainer:
         self.population_gates = 0
         self.perturbed_accepted = 0
         self._last_incumbent_score = float("nan")
+        #: the actors' learning rate the gate's verdicts set (``train.gate_lr_factor``; else ``None``)
+        self.gate_lr: float | None = recipe.maddpg.actor_lr if tcfg.gate_lr_factor is not None else None
         self._population_env = None
         self._population_actors: list = []
         if logger is None and self.output_dir is not None:
@@ -497,6 +499,7 @@ class MADDPGTrainer:
                         last["eval/reverts"] = float(self.reverts)
                     if tcfg.gate_rule in ("paired", "champion"):
                         last["eval/incumbent_success_rate"] = self._last_incumbent_score
+                        last["eval/actor_lr"] = float(self.learner.actor_optimizer.param_groups[0]["lr"])
                     if tcfg.gate_population:
                         last["eval/perturbed_accepted"] = float(self.perturbed_accepted)
                         last["eval/incumbent_success_rate"] = self._last_incumbent_score
@@ -716,26 +719,36 @@ class MADDPGTrainer:
         self._last_incumbent_score = float(incumbent.success_rate.mean)
         self.track_best(trained)
         score = float(trained.success_rate.mean)
-        if tcfg.gate_rule == "champion" and score >= self._last_incumbent_score:
-            self._set_incumbent(candidate)
-            return trained, False
-        if score >= self._last_incumbent_score - tcfg.revert_margin:
-            if tcfg.gate_rule == "paired":
+        adopted = score >= self._last_incumbent_score - (tcfg.revert_margin if tcfg.gate_rule == "paired" else 0.0)
+        if adopted or score >= self._last_incumbent_score - tcfg.revert_margin:
+            if adopted:
                 self._set_incumbent(candidate)
+                self._step_gate_lr(tcfg.gate_lr_factor)
             return trained, False
         self.learner.load_actor_state(self.incumbent)
         self.reverts += 1
+        self._step_gate_lr(None if tcfg.gate_lr_factor is None else 1.0 / tcfg.gate_lr_factor)
         self._apply_gate_actor_lr()
         return trained, True
 
+    def _step_gate_lr(self, factor: float | None) -> None:
+        """``train.gate_lr_factor``: scale the actors' rate by ``factor`` within its bounds and apply it."""
+        if factor is None or self.gate_lr is None:
+            return
+        tcfg, top = self.recipe.train, self.recipe.maddpg.actor_lr
+        floor = tcfg.gate_actor_lr if tcfg.gate_actor_lr is not None else top / 1000
+        self.gate_lr = min(top, max(floor, self.gate_lr * factor))
+        self._apply_gate_actor_lr()
+
     def _apply_gate_actor_lr(self) -> None:
-        """From the gate's first rejection on, step the actors with ``train.gate_actor_lr``.
+        """From the gate's first rejection on, step the actors with ``train.gate_actor_lr``
+        (with ``train.gate_lr_factor``: always with the gate's current rate, :attr:`gate_lr`).
 
         Called after every restore, since the restored optimizer state carries the learning
         rate it was saved with.
         """
-        lr = self.recipe.train.gate_actor_lr
-        if lr is not None and self.reverts > 0:
+        lr = self.gate_lr if self.gate_lr is not None else self.recipe.train.gate_actor_lr
+        if lr is not None and (self.reverts > 0 or self.gate_lr is not None):
             for group in self.learner.actor_optimizer.param_groups:
                 group["lr"] = lr
 
@@ -775,7 +788,7 @@ class MADDPGTrainer:
             "learner": self.learner.full_state_dict(),
             "counters": {"frames": self.frames, "iterations": self.iterations, "episodes": self.episodes,
                          "reverts": self.reverts, "population_gates": self.population_gates,
-                         "perturbed_accepted": self.perturbed_accepted},
+                         "perturbed_accepted": self.perturbed_accepted, "gate_lr": self.gate_lr},
             "recent_episodes": [list(x) for x in self._recent],
             "rng": get_rng_state(),
             "buffer_rng": self._buffer_rng.get_state(),
@@ -835,6 +848,8 @@ class MADDPGTrainer:
         self.reverts = int(state["counters"].get("reverts", 0))
         self.population_gates = int(state["counters"].get("population_gates", 0))
         self.perturbed_accepted = int(state["counters"].get("perturbed_accepted", 0))
+        if self.gate_lr is not None and state["counters"].get("gate_lr") is not None:
+            self.gate_lr = float(state["counters"]["gate_lr"])
         self._recent.clear()
         self._recent.extend(tuple(x) for x in state["recent_episodes"])
         set_rng_state(state["rng"])
