@@ -292,10 +292,17 @@ def test_in_a_replay_buffer_ensemble():
 def test_ray_replay_buffer_takes_the_sampler():
     """RayReplayBuffer runs the buffer in a Ray actor, built there from constructors: our sampler
     draws there like anywhere else (its state is plain tensors)."""
-    pytest.importorskip("ray", reason="ray is not installed here")
+    ray = pytest.importorskip("ray", reason="ray is not installed here")
     from functools import partial
 
     from torchrl.data import RayReplayBuffer
+
+    from uavswarm.maddpg.config import TrainConfig
+    from uavswarm.maddpg.trainer import _init_ray
+
+    # a local Ray on the loopback interface, as the trainer starts it (not ray.init's defaults,
+    # which bind to the machine's address and start a dashboard)
+    started = _init_ray(TrainConfig(collector="ray", num_collectors=1))
 
     rb = RayReplayBuffer(storage=partial(LazyTensorStorage, 10),
                          sampler=partial(RewardTDPrioritizedSampler, 10, reward_key=REWARD), batch_size=4,
@@ -307,3 +314,5 @@ def test_ray_replay_buffer_takes_the_sampler():
         rb.update_priority(info["index"], torch.rand(4))
     finally:
         rb.shutdown()
+        if started:
+            ray.shutdown()
