@@ -2,7 +2,7 @@
 
 Reads the runs that ``benchmarks/learning_maddpg.py`` writes (the Markdown table of ``--out``
 or ``<out-dir>/<scenario>/seed<S>.md``, or the run's ``seed<S>.json``; one per seed or recipe)
-and draws each run's success rate of the noise-free policy against wall-clock training
+and draws each run's success rate of the noise-free policy against training
 minutes, with the random, charge and scripted baselines of the first run (or given ones) as
 grey lines and, with ``--threshold``, a target level, so several seeds read at a glance.
 ``learning_maddpg.py`` draws its per-scenario plots with :func:`plot_reports`.
@@ -124,6 +124,24 @@ def read_run(path: str | Path) -> dict:
     return {**run, "baselines": base}
 
 
+def minutes_label(reports: list[dict]) -> str:
+    """The x-axis label: which clock the runs' training minutes are (``settings["clock"]``, default wall).
+
+    Args:
+        reports: run records (:func:`read_run` / :func:`parse_report`).
+
+    Examples:
+        >>> minutes_label([{"settings": {"clock": "cpu"}}])
+        "training minutes (each run's own CPU time, one CPU thread per run)"
+        >>> minutes_label([{}])
+        'training minutes (wall clock, one CPU thread per run)'
+    """
+    clocks = {r.get("settings", {}).get("clock", "wall") for r in reports}
+    clock = "wall clock or CPU time (mixed runs)" if len(clocks) > 1 else (
+        "each run's own CPU time" if clocks == {"cpu"} else "wall clock")
+    return f"training minutes ({clock}, one CPU thread per run)"
+
+
 def plot_reports(reports: list[dict], path: str | Path, *, title: str | None = None,
                  baselines: dict[str, float] | None = None, threshold: float | None = None) -> Path:
     """Draw the success curves of ``reports`` (from :func:`parse_report` or :func:`read_run`) into a PNG.
@@ -165,7 +183,7 @@ def plot_reports(reports: list[dict], path: str | Path, *, title: str | None = N
         ax.axhline(threshold, color="#c33", ls=(0, (1, 2)), lw=1.2, label=f"target {threshold:g} %")
     first = reports[0]
     ax.set_title(title or f"MADDPG on {first['scenario']}: recipe {first['recipe']}", fontsize=10)
-    ax.set_xlabel("training minutes (wall clock, one CPU thread per run)")
+    ax.set_xlabel(minutes_label(reports))
     ax.set_ylabel("success rate of the noise-free policy, %")
     ax.set_ylim(-3, 103)
     ax.grid(alpha=0.3)

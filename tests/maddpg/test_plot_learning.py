@@ -60,3 +60,10 @@ def test_plot_refuses_a_file_that_is_not_a_report(tmp_path):
     bad_json.write_text('{"seed": 0}')
     with pytest.raises(SystemExit, match="seed0.json: not a learning_maddpg.py record"):
         plot.main([str(bad_json), "--out", str(tmp_path / "x.png")])
+
+
+def test_the_minutes_axis_names_the_runs_clock():
+    plot = load_script("benchmarks/plot_learning.py")
+    assert "each run's own CPU time" in plot.minutes_label([{"settings": {"clock": "cpu"}}] * 2)
+    assert "wall clock," in plot.minutes_label([{"settings": {"clock": "wall"}}, {}])
+    assert "mixed" in plot.minutes_label([{"settings": {"clock": "cpu"}}, {"settings": {"clock": "wall"}}])
