@@ -23,7 +23,7 @@ probe separates the two questions that matter there, on one shared starting poin
    restores the checkpoint, starts the candidate at the incumbent and trains
    ``--drift-iterations`` iterations (collection and the recipe's gradient steps, no gate).
    Every 2 iterations the incumbent and the candidate play the same ``--drift-battles``
-   fresh battles (one batched env, seeds 4242 + k), and the candidate's actions on the
+   fresh battles (one batched env, seeds 4242 + k; success rate and team reward), and the candidate's actions on the
    replay's first 20,000 observations are compared with the incumbent's: the mean shift of
    every motion column per group, and the share of attack UAVs whose target changes. So a
    candidate that loses the incumbent's wins along a consistent direction of the critic's
@@ -159,8 +159,8 @@ def run_variant(recipe, scenario: str, checkpoint: Path, every: int, lr: float, 
 def drift(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, battles: int) -> list[str]:
     """Train a candidate from the checkpoint's incumbent with actor lr ``lr`` (no gate); table rows.
 
-    Every 2 iterations: incumbent and candidate success on the same fresh ``battles`` battles,
-    the mean shift of each group's motion columns on the replay's first 20,000 observations and
+    Every 2 iterations: incumbent and candidate success and team episode reward on the same
+    fresh ``battles`` battles, the mean shift of each group's motion columns on the replay's first 20,000 observations and
     the share of changed attack targets there.
     """
     trainer = _trainer(recipe.replace(train=recipe.train.replace(gate_actor_lr=None)), scenario)
@@ -194,7 +194,8 @@ def drift(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, b
             shifts.append(f"{g} {shift[0]:+.3f} / {shift[1]:+.3f}")
         flips = (after["attack"][..., 2:].argmax(-1) != before["attack"][..., 2:].argmax(-1)).float().mean()
         rows.append(f"| {lr:g} | {trainer.learner.num_updates} | {float(inc.success_rate.mean):.1f} | "
-                    f"{float(cand.success_rate.mean):.1f} | {' · '.join(shifts)} | {100 * float(flips):.1f} |")
+                    f"{float(cand.success_rate.mean):.1f} | {' · '.join(shifts)} | {100 * float(flips):.1f} | "
+                    f"{float(inc.reward.mean):.2f} | {float(cand.reward.mean):.2f} |")
         print(rows[-1], flush=True)
     return rows
 
@@ -243,8 +244,9 @@ def main(argv=None) -> int:
     if args.perturb:
         perturb(recipe, args.scenario, checkpoint, args.sigmas, args.draws, recipe.train.eval_battles)
     if args.drift:
-        print("| actor lr | updates | incumbent % | candidate % | mean action shift (turn / acceleration) | attack targets changed % |\n"
-              "|---:|---:|---:|---:|---|---:|", flush=True)
+        print("| actor lr | updates | incumbent % | candidate % | mean action shift (turn / acceleration) "
+              "| attack targets changed % | incumbent reward | candidate reward |\n"
+              "|---:|---:|---:|---:|---|---:|---:|---:|", flush=True)
         for lr in args.drift_lrs:
             drift(recipe, args.scenario, checkpoint, lr, args.drift_iterations, args.drift_battles)
     if not args.no_variants:

@@ -86,6 +86,7 @@ def test_drift_trains_candidates_from_the_incumbent_and_reports_them(tmp_path, c
     frozen = rows[1].strip("|").split("|")
     assert frozen[2].strip() == frozen[3].strip()  # incumbent % == candidate %
     assert "detect +0.000 / +0.000" in frozen[4].replace("-0.000", "+0.000") and frozen[5].strip() == "0.0"
+    assert frozen[6].strip() == frozen[7].strip()  # the same team reward too
     moved = rows[0].strip("|").split("|")
     assert "+0.000 / +0.000 · attack +0.000 / +0.000" not in moved[4].replace("-0.000", "+0.000")
 
