@@ -38,6 +38,12 @@ def trainer():
 def test_process_backend_collects_exact_frames_and_trains(trainer):
     """Every collection is frames_per_batch transitions from both workers' battles, stored as
     (battles · T) flat transitions; training steps run on them."""
+    assert_exact_frames(trainer)
+
+
+def assert_exact_frames(trainer) -> None:
+    """One collection, then two batches of training: frames, updates and stored transitions exact
+    (shared with the Ray backend's tests)."""
     per_batch = trainer.recipe.train.frames_per_batch
     before = trainer.frames
     data = trainer.collect()
@@ -50,6 +56,12 @@ def test_process_backend_collects_exact_frames_and_trains(trainer):
 def test_workers_act_with_the_pushed_weights_and_noise_scale(trainer):
     """With the noise scale set to 0 and new actor weights in the training process, the next
     batch's actions are exactly what the (new) deterministic policy gives on its observations."""
+    assert_workers_act_with_pushed_weights(trainer)
+
+
+def assert_workers_act_with_pushed_weights(trainer) -> None:
+    """New actor weights and noise scale 0 in the training process; the workers' next batch is
+    exactly the new deterministic policy's actions (shared with the Ray backend's tests)."""
     with torch.no_grad():
         for p in trainer.learner.actors.parameters():
             p.add_(torch.randn_like(p) * 0.3)

@@ -19,9 +19,10 @@ from pathlib import Path
 
 import pytest
 import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 ray = pytest.importorskip("ray")
+
+from tests.maddpg.test_collector_backends import assert_exact_frames, assert_workers_act_with_pushed_weights  # noqa: E402
 
 from uavswarm.maddpg.config import TrainConfig, load_recipe  # noqa: E402
 from uavswarm.maddpg.trainer import MADDPGTrainer, _init_ray  # noqa: E402
@@ -54,31 +55,15 @@ def trainer(local_ray):
 def test_ray_backend_collects_exact_frames_and_trains(trainer):
     """Every collection is frames_per_batch transitions from both actors' battles, stored as
     (battles · T) flat transitions; training steps run on them."""
-    per_batch = trainer.recipe.train.frames_per_batch
-    before = trainer.frames
-    data = trainer.collect()
-    assert data.shape == (per_batch,) and trainer.frames == before + per_batch
+    assert_exact_frames(trainer)
     assert len(trainer.collector.remote_collectors) == 2
-    trainer.train(frames=2 * per_batch, progress=False)
-    assert trainer.frames == before + 3 * per_batch and trainer.learner.num_updates > 0
-    assert len(trainer.replay_buffer) == 3 * per_batch
-    assert trainer.collector.collected_frames == 3 * per_batch
+    assert trainer.collector.collected_frames == 3 * trainer.recipe.train.frames_per_batch
 
 
 def test_actors_act_with_the_pushed_weights_and_noise_scale(trainer):
     """With the noise scale set to 0 and new actor weights in the training process, the next
     batch's actions are exactly what the (new) deterministic policy gives on its observations."""
-    with torch.no_grad():
-        for p in trainer.learner.actors.parameters():
-            p.add_(torch.randn_like(p) * 0.3)
-        for noise in trainer.learner.noises.values():
-            noise.eps.fill_(0.0)
-    data = trainer.collect()
-    obs = data.select(*[(g, "observation") for g in trainer.groups]).clone()
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        expected = trainer.policy(obs)
-    for g in trainer.groups:
-        torch.testing.assert_close(data[g, "action"], expected[g, "action"], rtol=0, atol=1e-6)
+    assert_workers_act_with_pushed_weights(trainer)
 
 
 def test_checkpoint_round_trip(trainer, tmp_path):
