@@ -82,14 +82,20 @@ def test_tiny_run_trains_evaluates_films_and_resumes(tmp_path, capsys):
     assert "Policy: the best periodic evaluation's policy (frame " in report  # kept across the resume
 
 
-def test_process_collector_trains_the_smoke_recipe_end_to_end(tmp_path):
-    """``--collector process --num-collectors 2``: TorchRL's process backend trains, evaluates and exits cleanly."""
-    out = tmp_path / "run"
+def _train_smoke_with(collector: str, out):
+    """``examples/maddpg.py`` on the smoke recipe, 256 frames, ``--collector <collector> --num-collectors 2``:
+    it exits cleanly and writes its Table 4 report; the finished process."""
     proc = _run("--recipe", str(ROOT / "recipes" / "maddpg_smoke.toml"), "--output-dir", str(out), "--frames", "256",
                 "--eval-battles", "4", "--no-progress", "--no-baselines", "--no-gif",
-                "--collector", "process", "--num-collectors", "2", timeout=300)
+                "--collector", collector, "--num-collectors", "2", timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert (out / "eval.md").read_text().startswith("# maddpg_smoke: Table 4 metrics after 256 frames")
+    return proc
+
+
+def test_process_collector_trains_the_smoke_recipe_end_to_end(tmp_path):
+    """``--collector process --num-collectors 2``: TorchRL's process backend trains, evaluates and exits cleanly."""
+    _train_smoke_with("process", tmp_path / "run")
     bad = _run("--recipe", str(ROOT / "recipes" / "maddpg_smoke.toml"), "--output-dir", str(tmp_path / "bad"),
                "--collector", "process", "--num-collectors", "3")
     assert bad.returncode == 2 and "num_envs=8 must be a multiple of num_collectors=3" in bad.stderr
@@ -99,12 +105,7 @@ def test_ray_collector_trains_the_smoke_recipe_end_to_end(tmp_path):
     """``--collector ray --num-collectors 2``: TorchRL's Ray backend (a local Ray the trainer
     starts and stops) trains, evaluates and exits cleanly."""
     pytest.importorskip("ray")
-    out = tmp_path / "run"
-    proc = _run("--recipe", str(ROOT / "recipes" / "maddpg_smoke.toml"), "--output-dir", str(out), "--frames", "256",
-                "--eval-battles", "4", "--no-progress", "--no-baselines", "--no-gif",
-                "--collector", "ray", "--num-collectors", "2", timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert (out / "eval.md").read_text().startswith("# maddpg_smoke: Table 4 metrics after 256 frames")
+    proc = _train_smoke_with("ray", tmp_path / "run")
     assert "Started a local Ray instance" in proc.stderr
 
 
