@@ -51,8 +51,9 @@ from tensordict.nn import TensorDictSequential
 from uavswarm.envs import SwarmEnv
 from uavswarm.maddpg.config import load_recipe
 from uavswarm.maddpg.evaluation import evaluate
+from uavswarm.maddpg.models import MOTION_DIM
 from uavswarm.maddpg.population import evaluate_population
-from uavswarm.maddpg.trainer import MADDPGTrainer
+from uavswarm.maddpg.trainer import MADDPGTrainer, _paired_env
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -176,8 +177,7 @@ def drift(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, b
             return {g: actors[g](observations.get((g, "observation"))) for g in trainer.groups}
 
     before = actions(incumbent)
-    env = trainer._env_fn(2 * battles, 4242)
-    env.random_blocks = 2  # both policies meet the same battles
+    env = _paired_env(trainer._env_fn(2 * battles, 4242), 2)  # both policies meet the same battles, as in the gate
     rows = []
     for it in range(1, iterations + 1):
         trainer.collect(recipe.train.frames_per_batch)
@@ -190,9 +190,9 @@ def drift(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, b
         after = actions(trainer.learner.actors)
         shifts = []
         for g in trainer.groups:
-            shift = (after[g][..., :2] - before[g][..., :2]).mean(dim=tuple(range(after[g].dim() - 1)))
+            shift = (after[g][..., :MOTION_DIM] - before[g][..., :MOTION_DIM]).mean(dim=tuple(range(after[g].dim() - 1)))
             shifts.append(f"{g} {shift[0]:+.3f} / {shift[1]:+.3f}")
-        flips = (after["attack"][..., 2:].argmax(-1) != before["attack"][..., 2:].argmax(-1)).float().mean()
+        flips = (after["attack"][..., MOTION_DIM:].argmax(-1) != before["attack"][..., MOTION_DIM:].argmax(-1)).float().mean()
         rows.append(f"| {lr:g} | {trainer.learner.num_updates} | {float(inc.success_rate.mean):.1f} | "
                     f"{float(cand.success_rate.mean):.1f} | {' · '.join(shifts)} | {100 * float(flips):.1f} | "
                     f"{float(inc.reward.mean):.2f} | {float(cand.reward.mean):.2f} |")
