@@ -23,11 +23,17 @@ probe separates the two questions that matter there, on one shared starting poin
    restores the checkpoint, starts the candidate at the incumbent and trains
    ``--drift-iterations`` iterations (collection and the recipe's gradient steps, no gate).
    Every 2 iterations the incumbent and the candidate play the same ``--drift-battles``
-   fresh battles (one batched env, seeds 4242 + k; success rate and team reward), and the candidate's actions on the
+   fresh battles (one batched env, seeds 4242 + k; success rate, team reward and the UAVs
+   alive at the battle's end), and the candidate's actions on the
    replay's first 20,000 observations are compared with the incumbent's: the mean shift of
    every motion column per group, and the share of attack UAVs whose target changes. So a
    candidate that loses the incumbent's wins along a consistent direction of the critic's
    action gradient, rather than by noise, shows.
+5. ``--heads``: which part of the policy loses the wins? Like ``--drift`` (at each
+   ``--drift-lrs`` rate), but every 2 iterations the incumbent, the candidate and policies
+   made of the incumbent with one part of the candidate swapped in — the detect actor, the
+   attack actor's motion columns (turn, acceleration), its target columns — play the same
+   ``--drift-battles`` fresh battles (common random numbers).
 
 Run (two seeds at a time fit the 2 cores)::
 
@@ -35,6 +41,7 @@ Run (two seeds at a time fit the 2 cores)::
         --variant 2:1e-4 --variant 1:1e-4 --variant 2:3e-6 --variant 1:1e-5
     OMP_NUM_THREADS=1 python benchmarks/gate_probe.py --seed 1 --perturb --no-variants
     OMP_NUM_THREADS=1 python benchmarks/gate_probe.py --seed 21 --win 50 --drift --no-variants
+    OMP_NUM_THREADS=1 python benchmarks/gate_probe.py --seed 21 --win 50 --heads --drift-lrs 3e-6 --no-variants
 """
 
 from __future__ import annotations
@@ -46,13 +53,14 @@ import time
 from pathlib import Path
 
 import torch
-from tensordict.nn import TensorDictSequential
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
 
 from uavswarm.envs import SwarmEnv
 from uavswarm.maddpg.config import load_recipe
-from uavswarm.maddpg.evaluation import evaluate
+from uavswarm.maddpg.evaluation import METRICS, evaluate, summarize
 from uavswarm.maddpg.models import MOTION_DIM
-from uavswarm.maddpg.population import evaluate_population
+from uavswarm.maddpg.population import PopulationPolicy, evaluate_population
 from uavswarm.maddpg.trainer import MADDPGTrainer, _paired_env
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -195,7 +203,68 @@ def drift(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, b
         flips = (after["attack"][..., MOTION_DIM:].argmax(-1) != before["attack"][..., MOTION_DIM:].argmax(-1)).float().mean()
         rows.append(f"| {lr:g} | {trainer.learner.num_updates} | {float(inc.success_rate.mean):.1f} | "
                     f"{float(cand.success_rate.mean):.1f} | {' · '.join(shifts)} | {100 * float(flips):.1f} | "
-                    f"{float(inc.reward.mean):.2f} | {float(cand.reward.mean):.2f} |")
+                    f"{float(inc.reward.mean):.2f} | {float(cand.reward.mean):.2f} | "
+                    f"{float(inc.attack_alive.mean):.2f} / {float(cand.attack_alive.mean):.2f} | "
+                    f"{float(inc.detect_alive.mean):.2f} / {float(cand.detect_alive.mean):.2f} |")
+        print(rows[-1], flush=True)
+    return rows
+
+
+class SpliceColumns(nn.Module):
+    """One group's actor whose motion columns come from ``motion`` and target columns from ``target``."""
+
+    def __init__(self, motion: nn.Module, target: nn.Module) -> None:
+        super().__init__()
+        self.motion, self.target = motion, target
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.cat((self.motion(obs)[..., :MOTION_DIM], self.target(obs)[..., MOTION_DIM:]), -1)
+
+
+#: ``--heads`` policies: for each group, where its (motion, target) columns come from.
+HEAD_SWAPS = {
+    "incumbent": {},
+    "candidate": {"detect": ("cand", "cand"), "attack": ("cand", "cand")},
+    "candidate's detect actor": {"detect": ("cand", "cand")},
+    "candidate's attack motion": {"attack": ("cand", "inc")},
+    "candidate's attack targets": {"attack": ("inc", "cand")},
+}
+
+
+def spliced_policy(incumbent: nn.ModuleDict, candidate: nn.ModuleDict, swaps: dict) -> TensorDictSequential:
+    """The incumbent's actors with the candidate's columns swapped in per ``swaps`` (a :data:`HEAD_SWAPS` value)."""
+    source = {"inc": incumbent, "cand": candidate}
+    modules = []
+    for g, actor in incumbent.items():
+        motion, target = swaps.get(g, ("inc", "inc"))
+        net = SpliceColumns(copy.deepcopy(source[motion][g].module), copy.deepcopy(source[target][g].module))
+        modules.append(TensorDictModule(net, in_keys=[(g, "observation")], out_keys=[(g, "action")]))
+    return TensorDictSequential(*modules)
+
+
+def heads(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, battles: int) -> list[str]:
+    """Train a candidate from the incumbent (no gate) and score it one part at a time; table rows."""
+    trainer = _trainer(recipe.replace(train=recipe.train.replace(gate_actor_lr=None)), scenario)
+    trainer.load_checkpoint(checkpoint)
+    trainer.learner.load_actor_state(trainer.incumbent)
+    for group in trainer.learner.actor_optimizer.param_groups:
+        group["lr"] = lr
+    incumbent = copy.deepcopy(trainer.learner.actors)
+    env = _paired_env(trainer._env_fn(len(HEAD_SWAPS) * battles, 4242), len(HEAD_SWAPS))
+    rows = []
+    for it in range(1, iterations + 1):
+        trainer.collect(recipe.train.frames_per_batch)
+        for _ in range(recipe.maddpg.updates_per_batch):
+            trainer.train_step()
+        if it % 2:
+            continue
+        policies = [spliced_policy(incumbent, trainer.learner.actors, swaps) for swaps in HEAD_SWAPS.values()]
+        result = evaluate(PopulationPolicy(policies, battles, list(incumbent)), env=env,
+                          num_battles=len(policies) * battles, seed=4242 + it)
+        parts = [summarize({m: result.per_battle[m][c * battles:(c + 1) * battles] for m in METRICS})
+                 for c in range(len(policies))]
+        rows.append(f"| {lr:g} | {trainer.learner.num_updates} | "
+                    + " | ".join(f"{float(r.success_rate.mean):.1f} ({float(r.reward.mean):.1f})" for r in parts) + " |")
         print(rows[-1], flush=True)
     return rows
 
@@ -221,6 +290,8 @@ def main(argv=None) -> int:
     p.add_argument("--battles", type=int, default=64, help="battles per fresh-seed evaluation (default 64)")
     p.add_argument("--drift", action="store_true",
                    help="train candidates from the incumbent without a gate and measure where they go")
+    p.add_argument("--heads", action="store_true",
+                   help="like --drift, and score the candidate's detect actor, attack motion and attack targets one at a time")
     p.add_argument("--drift-lrs", type=float, nargs="+", default=[3e-6, 3e-7, 0.0],
                    help="actor learning rates of --drift (0: the actors do not step; default 3e-6 3e-7 0)")
     p.add_argument("--drift-iterations", type=int, default=8, help="iterations per --drift rate (default 8)")
@@ -245,10 +316,16 @@ def main(argv=None) -> int:
         perturb(recipe, args.scenario, checkpoint, args.sigmas, args.draws, recipe.train.eval_battles)
     if args.drift:
         print("| actor lr | updates | incumbent % | candidate % | mean action shift (turn / acceleration) "
-              "| attack targets changed % | incumbent reward | candidate reward |\n"
-              "|---:|---:|---:|---:|---|---:|---:|---:|", flush=True)
+              "| attack targets changed % | incumbent reward | candidate reward "
+              "| attack UAVs alive at the end (incumbent / candidate) | detect UAVs alive |\n"
+              "|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|", flush=True)
         for lr in args.drift_lrs:
             drift(recipe, args.scenario, checkpoint, lr, args.drift_iterations, args.drift_battles)
+    if args.heads:
+        print("| actor lr | updates | " + " | ".join(f"{name} % (reward)" for name in HEAD_SWAPS) + " |\n"
+              "|---:|---:|" + "---:|" * len(HEAD_SWAPS), flush=True)
+        for lr in args.drift_lrs:
+            heads(recipe, args.scenario, checkpoint, lr, args.drift_iterations, args.drift_battles)
     if not args.no_variants:
         print("| every | actor lr | gates | accepted (last scores) | best gate score | incumbent on seeds 1/2/3 | frames |\n"
               "|---:|---:|---:|---|---:|---|---:|", flush=True)

@@ -95,3 +95,43 @@ def test_drift_arguments_are_checked():
     probe = _module()
     with pytest.raises(SystemExit):
         probe.main(["--drift", "--drift-iterations", "1", "--no-variants"])
+
+
+def test_heads_scores_each_part_of_the_candidate_on_the_same_battles(tmp_path, capsys):
+    """--heads: with actor lr 0 every spliced policy is the incumbent, so all five score alike;
+    spliced_policy takes each part from the named source."""
+    import torch
+
+    probe = _module()
+    recipe = _gated_smoke(tmp_path)
+    ckpt = tmp_path / "start"
+    assert probe.main(["--recipe", str(recipe), "--win", "0", "--checkpoint", str(ckpt), "--no-variants", "--heads",
+                       "--drift-lrs", "0", "--drift-iterations", "2", "--drift-battles", "3"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 0 |")]
+    assert len(rows) == 1
+    cells = [c.strip() for c in rows[0].strip("|").split("|")][2:]
+    assert len(cells) == len(probe.HEAD_SWAPS) and len(set(cells)) == 1
+
+    from uavswarm.maddpg.config import load_recipe
+    from uavswarm.maddpg.models import MOTION_DIM
+
+    trainer = probe._trainer(load_recipe(recipe).replace(logger=load_recipe(recipe).logger.replace(backend="none")), "train-1")
+    inc = trainer.learner.actors
+    cand = probe.copy.deepcopy(inc)
+    with torch.no_grad():
+        for p in cand.parameters():
+            p.add_(0.5)
+    td = trainer.env.reset()
+    act = {name: probe.spliced_policy(inc, cand, swaps)(td.clone()) for name, swaps in probe.HEAD_SWAPS.items()}
+    a_inc = {g: inc[g](td.clone())[g, "action"] for g in inc}
+    a_cand = {g: cand[g](td.clone())[g, "action"] for g in inc}
+    assert torch.equal(act["incumbent"]["attack", "action"], a_inc["attack"])
+    assert torch.equal(act["candidate"]["detect", "action"], a_cand["detect"])
+    motion = act["candidate's attack motion"]["attack", "action"]
+    assert torch.equal(motion[..., :MOTION_DIM], a_cand["attack"][..., :MOTION_DIM])
+    assert torch.equal(motion[..., MOTION_DIM:], a_inc["attack"][..., MOTION_DIM:])
+    assert torch.equal(act["candidate's attack motion"]["detect", "action"], a_inc["detect"])
+    targets = act["candidate's attack targets"]["attack", "action"]
+    assert torch.equal(targets[..., MOTION_DIM:], a_cand["attack"][..., MOTION_DIM:])
+    assert torch.equal(act["candidate's detect actor"]["detect", "action"], a_cand["detect"])
+    assert torch.equal(act["candidate's detect actor"]["attack", "action"], a_inc["attack"])
