@@ -16,7 +16,7 @@ import dataclasses
 from typing import Any, Mapping
 
 from uavswarm.config import Config, ConfigError, check_choice, check_device, check_range
-from uavswarm.maddpg.config import ExplorationConfig, LoggerConfig, MADDPGConfig, NetworkConfig, ReplayConfig
+from uavswarm.maddpg.config import _RAY_ADDRESS, ExplorationConfig, LoggerConfig, MADDPGConfig, NetworkConfig, ReplayConfig
 
 __all__ = [
     "MetaWeightsConfig",
@@ -170,6 +170,29 @@ class TaskConfig(Config):
         query_frames: frames collected with ξ'_k per task and iteration (line 8).
         batch_size: transitions per support/query loss evaluation (one minibatch per inner
             step and per query loss).
+        collector: where the tasks' data are collected (the names of ``train.collector`` of
+            the MADDPG recipes): ``"direct"`` (default: in the learner process, task after
+            task), ``"process"`` (TorchRL's ``Collector(backend="process")``: one worker
+            process per task, every task's support data, then every task's query data, collected
+            at once, each worker playing its own task's weights: ξ, then the adapted ξ'_k) or
+            ``"ray"`` (``Collector(backend="ray")``: the same with one Ray actor per task, on a
+            local Ray or the cluster of ``ray_address``; the ``distributed`` extra). The
+            workers are ``meta.num_tasks``, one per task. ``docs/meta.md``, "Task-parallel
+            collection".
+        collection_seeds: ``"shared"``: each collection's exploration noise draws from the
+            learner's torch generator, tasks one after another, and every task's env is seeded
+            once per iteration (the original schedule; only with ``collector = "direct"``);
+            ``"per_task"``: every collection seeds its task's env and noise from (run seed,
+            iteration, phase, task), in whichever process plays it, and the query data of all
+            tasks are collected after all tasks are adapted (the task-parallel schedule: the
+            same results with every backend). ``None`` (default): ``"shared"`` with
+            ``"direct"``, ``"per_task"`` otherwise.
+        ray_address: with ``collector = "ray"``: the Ray cluster to join (as
+            ``train.ray_address``: ``"auto"``, ``"<host>:<port>"``, ``"ray://<host>:<port>"``);
+            ``None`` starts a local Ray of ``meta.num_tasks`` CPUs on the loopback interface
+            (unless the program runs one already).
+        ray_gpus_per_collector: with ``collector = "ray"``: the GPUs each Ray actor reserves;
+            ``None``: ``1 / num_tasks`` with a ``cuda`` device, none otherwise.
 
     Examples:
         >>> TaskConfig(num_envs=8, support_frames=100)
@@ -189,6 +212,17 @@ class TaskConfig(Config):
     support_frames: int = 2400
     query_frames: int = 2400
     batch_size: int = 256
+    collector: str = "direct"
+    collection_seeds: str | None = None
+    ray_address: str | None = None
+    ray_gpus_per_collector: float | None = None
+
+    @property
+    def seeding(self) -> str:
+        """``collection_seeds`` resolved: ``"shared"`` or ``"per_task"`` (see the class)."""
+        if self.collection_seeds is not None:
+            return self.collection_seeds
+        return "shared" if self.collector == "direct" else "per_task"
 
     def check(self) -> None:
         self.scenarios = tuple(self.scenarios)
@@ -206,6 +240,25 @@ class TaskConfig(Config):
             if value % self.num_envs:
                 raise ConfigError(f"{key}={value} must be a multiple of num_envs={self.num_envs}")
         check_range("batch_size", self.batch_size, 1)
+        check_choice("collector", self.collector, ("direct", "process", "ray"))
+        if self.collection_seeds is not None:
+            check_choice("collection_seeds", self.collection_seeds, ("shared", "per_task"))
+            if self.collection_seeds == "shared" and self.collector != "direct":
+                raise ConfigError(
+                    f"collection_seeds='shared' needs collector = 'direct' (the {self.collector!r} workers "
+                    "draw their noise from per-task seeds: use 'per_task')"
+                )
+        if self.ray_address is not None:
+            if self.collector != "ray":
+                raise ConfigError(f"ray_address={self.ray_address!r} needs collector = 'ray'")
+            if not _RAY_ADDRESS.fullmatch(self.ray_address):
+                raise ConfigError(
+                    f"ray_address={self.ray_address!r} is not a Ray address ('auto', '<host>:<port>' or 'ray://<host>:<port>')"
+                )
+        if self.ray_gpus_per_collector is not None:
+            if self.collector != "ray":
+                raise ConfigError(f"ray_gpus_per_collector={self.ray_gpus_per_collector} needs collector = 'ray'")
+            check_range("ray_gpus_per_collector", self.ray_gpus_per_collector, 0.0)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, where: str | None = None) -> "TaskConfig":
@@ -392,6 +445,11 @@ class MetaRecipeConfig(Config):
             raise ConfigError(
                 f"maddpg.n_step={self.maddpg.n_step} is more than the {steps} steps per battle of an adaptation batch "
                 f"(meta_test.frames_per_batch / meta_test.num_envs), where k-step targets are cut"
+            )
+        gpus = self.tasks.ray_gpus_per_collector
+        if gpus is not None and gpus > 0 and not self.meta_train.device.startswith("cuda"):
+            raise ConfigError(
+                f"tasks.ray_gpus_per_collector={gpus} needs a cuda device (meta_train.device={self.meta_train.device!r})"
             )
         if self.replay.capacity < self.tasks.batch_size:
             raise ConfigError(

@@ -22,6 +22,13 @@ that task over every meta step. One meta-iteration (:meth:`MetaMADDPGTrainer.ite
    ``Σ_k W_k L_k(ξ'_k)`` (eq. 19, lines 10–17); the target networks follow ξ by the soft
    update τ.
 
+With ``tasks.collector = "process"`` or ``"ray"`` (or ``tasks.collection_seeds = "per_task"``)
+the collection is task-parallel (:mod:`uavswarm.meta.parallel`): one TorchRL collector worker
+per task, step 2 for all tasks at once, and on the first meta step all tasks are adapted
+first, then every task's query data collected at once with its own ξ'_k pushed to its worker,
+then the query losses computed; each collection is seeded per task, so the backends agree bit
+for bit.
+
 MAML-MADDPG is the same with ``meta.weighting = "uniform"``. The meta-learned ξ is written
 with :meth:`MetaMADDPGTrainer.save_initialization` and started from on a test scenario by
 :func:`uavswarm.meta.meta_test.meta_test`.
@@ -31,12 +38,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import warnings
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -53,6 +61,7 @@ from uavswarm.maddpg.evaluation import EPISODE_KEYS, episode_metrics
 from uavswarm.maddpg.learner import MADDPGLearner
 from uavswarm.maddpg.replay_factory import add_team_reward, make_replay_buffer, stored_transitions
 from uavswarm.meta.config import MetaRecipeConfig
+from uavswarm.meta.parallel import TaskCollectors, common_chunk, task_env
 from uavswarm.meta.tasks import LayoutTaskSampler, ScenarioTasks
 from uavswarm.meta.trainer import MetaTrainer
 from uavswarm.scenario import ScenarioConfig, scenario_config
@@ -232,11 +241,18 @@ class MetaMADDPGTrainer:
         output_dir: where checkpoints (``checkpoints/``) and ξ (``xi.pt``) are written
             (default: ``<logger.log_dir>/<name>-seed<seed>``).
         env_factory: ``f(scenario, num_envs, seed, device) -> env``; default
-            :func:`make_task_env`.
+            :func:`make_task_env`. With ``tasks.collector = "process"`` or ``"ray"`` it is sent
+            to the workers, so it must pickle (a module-level function or a partial of one).
+
+    With ``tasks.collector = "process"`` or ``"ray"`` the trainer holds worker processes or
+    Ray actors (:attr:`task_collectors`): :meth:`close` ends them (also as a context manager,
+    ``with MetaMADDPGTrainer(recipe) as trainer: ...``).
 
     Examples:
         >>> # recipe = load_toml("recipes/mw_maddpg.toml", MetaRecipeConfig)
         >>> # trainer = MetaMADDPGTrainer(recipe); trainer.train(); trainer.save_initialization()
+        >>> # recipe = recipe.replace(tasks=recipe.tasks.replace(collector="process"))  # a worker per task
+        >>> # with MetaMADDPGTrainer(recipe) as trainer: trainer.train()
     """
 
     def __init__(
@@ -279,6 +295,7 @@ class MetaMADDPGTrainer:
             device=self.device,
         )
         self.tasks: list[MADDPGTask] = [self._make_task(first[k], k) for k in range(K)]
+        self.per_task_seeds = recipe.tasks.seeding == "per_task"
         self.meta = MetaTrainer(
             {"actor": self.learner.actors, "critic": self.learner.critics},
             self.tasks,  # the same K task objects every meta step: W_k is task k's weight
@@ -286,7 +303,14 @@ class MetaMADDPGTrainer:
             self._query_loss,
             recipe.meta,
             task_keys=self.task_names,
+            prepare_queries=self._collect_queries if self.per_task_seeds else None,
         )
+        #: with per-task seeds: the :class:`~uavswarm.meta.parallel.TaskCollectors` (one
+        #: collector per task, in this process or in workers); ``None`` otherwise
+        self.task_collectors: TaskCollectors | None = None
+        self._closed = False
+        if self.per_task_seeds:
+            self.task_collectors = self._make_task_collectors(first)
         self.iteration_count = 0
         self.frames = 0
         self.history: list[dict[str, float]] = []
@@ -323,6 +347,74 @@ class MetaMADDPGTrainer:
             query=self._make_buffer(self.recipe.tasks.query_frames),
         )
 
+    def _make_task_collectors(self, scenarios: list[ScenarioConfig]) -> TaskCollectors:
+        tasks = self.recipe.tasks
+        backend = tasks.collector
+        env_fns = [functools.partial(task_env, self.env_factory, scenarios[k], tasks.num_envs,
+                                     self._env_seed(0, k), str(self.device)) for k in range(len(scenarios))]
+        ray_kw: dict[str, Any] = {}
+        if backend == "ray":
+            from uavswarm.maddpg.trainer import _init_ray, ray_remote_config
+
+            train = self._ray_train_config()
+            ray_kw = dict(ray_init=functools.partial(_init_ray, train),
+                          ray_remote_config=ray_remote_config(train, self.device))
+        return TaskCollectors(env_fns, self.learner.exploration_policy, backend=backend, device=self.device,
+                              frames_per_batch=common_chunk(tasks.support_frames, tasks.query_frames), **ray_kw)
+
+    def _ray_train_config(self):
+        """The ``[train]`` table whose Ray settings the MADDPG trainer's Ray helpers read (one actor per task)."""
+        from uavswarm.maddpg.config import TrainConfig
+
+        K, tasks = self.recipe.meta.num_tasks, self.recipe.tasks
+        return TrainConfig(collector="ray", num_collectors=K, num_envs=K, frames_per_batch=K, device=str(self.device),
+                           ray_address=tasks.ray_address, ray_gpus_per_collector=tasks.ray_gpus_per_collector)
+
+    def close(self) -> None:
+        """End the task collectors' workers (processes or Ray actors, and a local Ray the
+        trainer started); idempotent, and a no-op with ``tasks.collector = "direct"``.
+
+        Examples:
+            >>> # trainer = MetaMADDPGTrainer(recipe); try: trainer.train() finally: trainer.close()
+        """
+        if self._closed:
+            return
+        self._closed = True
+        if self.task_collectors is not None:
+            self.task_collectors.close()
+
+    def __enter__(self) -> "MetaMADDPGTrainer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _collection_seed(self, phase: str) -> int:
+        # per-task seeds: a fixed function of (seed, iteration, phase); task k's seed follows by TorchRL's chain
+        salt = {"support": 104_729, "query": 224_737}[phase]
+        return (self.recipe.meta_train.seed * 1_000_003 + self.iteration_count * 7919 + salt) % (2**31)
+
+    def _policy_weights(self, params: TensorDictBase | None) -> TensorDictBase:
+        """The exploration policy's weights (noise scale included) with ``params["actor"]`` as the actors."""
+        with torch.no_grad(), actor_params(self.learner, params):
+            return TensorDict.from_module(self.learner.exploration_policy).data.clone()
+
+    def _collect_all(self, phase: str, params: list[TensorDictBase | None]) -> None:
+        """Every task's ``phase`` data at once, task k played by ``params[k]`` (``None``: ξ)."""
+        frames = self.recipe.tasks.support_frames if phase == "support" else self.recipe.tasks.query_frames
+        weights = [self._policy_weights(p) for p in params]
+        batches = self.task_collectors.collect(weights, frames, self._collection_seed(phase))
+        for task, batch in zip(self.tasks, batches):
+            self._store(task, task.support if phase == "support" else task.query, batch, frames, phase)
+
+    def _collect_queries(self, adapted: list[TensorDictBase], tasks: list[MADDPGTask]) -> None:
+        """``MetaTrainer``'s ``prepare_queries``: every task's query data at once, with its own ξ'_k."""
+        if all(t.query_collected for t in tasks):
+            return
+        self._collect_all("query", [a.detach() for a in adapted])
+        for task in tasks:
+            task.query_collected = True
+
     def _collect(self, task: MADDPGTask, buffer, frames: int, params: TensorDictBase | None, phase: str) -> None:
         """Fill ``buffer`` with ``frames`` transitions of ``task`` played by ξ (or ``params``)."""
         with torch.no_grad(), actor_params(self.learner, params), set_exploration_type(ExplorationType.RANDOM):
@@ -337,6 +429,12 @@ class MetaMADDPGTrainer:
                 batch = next(iter(collector))
             finally:
                 collector.shutdown()
+        self._store(task, buffer, batch, frames, phase)
+
+    def _store(self, task: MADDPGTask, buffer, batch: TensorDictBase, frames: int, phase: str) -> None:
+        """A collected ``(battles, T)`` batch into ``buffer``; counters, noise schedule, statistics."""
+        if batch.numel() != frames:
+            raise RuntimeError(f"collected {batch.numel()} frames of {task.scenario.name}, expected {frames}")
         m = self.learner.cfg
         buffer.extend(stored_transitions(batch, list(self.learner.groups), m.n_step, m.gamma))
         batch = batch.reshape(-1)
@@ -363,6 +461,11 @@ class MetaMADDPGTrainer:
         return self._loss_on(task.support, params)
 
     def _query_loss(self, params: TensorDictBase, task: MADDPGTask) -> torch.Tensor:
+        if not task.query_collected and self.per_task_seeds:
+            raise RuntimeError(
+                f"no query data of task {task.scenario.name!r}: with per-task seeds every task's query data are "
+                "collected at once, by MetaTrainer.step's prepare_queries (run the step through self.meta)"
+            )
         if not task.query_collected:
             # Algorithm 1 line 8: re-sample trajectories with the adapted policy ξ'_k.
             self._collect(task, task.query, self.recipe.tasks.query_frames, params.detach(), "query")
@@ -373,15 +476,20 @@ class MetaMADDPGTrainer:
     def iteration(self) -> dict[str, float]:
         """One meta-iteration of Algorithm 1 (see the module docstring); returns its summary."""
         recipe = self.recipe
+        if self._closed:
+            raise RuntimeError("the trainer is closed (its task collectors are shut down)")
         for k, task in enumerate(self.tasks):
             if not self._persistent_buffers() and self.iteration_count > 0:
                 # this iteration's data only (Algorithm 1): the task, its env and its weight stay
                 task.support = self._make_buffer(recipe.tasks.support_frames)
                 task.query = self._make_buffer(recipe.tasks.query_frames)
-            task.env.set_seed(self._env_seed(self.iteration_count, k))
             task.query_collected = False
             task.stats = {}
-            self._collect(task, task.support, recipe.tasks.support_frames, None, "support")
+            if not self.per_task_seeds:
+                task.env.set_seed(self._env_seed(self.iteration_count, k))
+                self._collect(task, task.support, recipe.tasks.support_frames, None, "support")
+        if self.per_task_seeds:  # every task's support data at once, all played by ξ
+            self._collect_all("support", [None] * len(self.tasks))
         steps = []
         for _ in range(recipe.meta_train.meta_steps_per_iteration):
             metrics = self.meta.step([t for t in self.tasks])
@@ -503,6 +611,11 @@ class MetaMADDPGTrainer:
         """Restore :meth:`state_dict` output (the task buffers are restored by :meth:`resume`)."""
         if state["recipe"]["meta"] != self.recipe.to_dict()["meta"]:
             raise CheckpointError("checkpoint was written with different [meta] settings than this recipe")
+        if self.per_task_seeds:
+            saved = [ScenarioConfig.from_dict(t) for t in state["tasks"]]
+            if saved != [t.scenario for t in self.tasks]:
+                # the task collectors' envs were built on this trainer's layouts
+                raise CheckpointError("checkpoint was written on other task layouts than this trainer's task collectors play")
         self.learner.load_full_state_dict(state["learner"])
         self.meta.load_state_dict(state["meta"])
         self.iteration_count = int(state["iteration"])

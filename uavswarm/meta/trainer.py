@@ -70,6 +70,13 @@ class MetaTrainer:
         meta_weights: a :class:`MetaWeights` replacing the one built from ``config.weights``.
         task_keys: names of the K tasks of a fixed task list, in order; the weights are keyed
             by them (:attr:`MetaWeights.keys`), so a checkpoint of other tasks is refused.
+        prepare_queries: ``prepare_queries(adapted, tasks)``, called by :meth:`step` (and
+            :meth:`evaluate`) with every task's adapted parameters ξ'_k, in task order, once
+            all K adaptations are done and before the first query loss; e.g. to collect the
+            query data of every task at once, each with its own ξ'_k (the task-parallel
+            collection of :class:`~uavswarm.meta.MetaMADDPGTrainer`). With it a step adapts
+            all tasks first, then evaluates their query losses; without it (``None``) task k's
+            query loss follows its adaptation, before task k+1 is adapted.
 
     Examples:
         >>> torch.manual_seed(0)
@@ -99,6 +106,7 @@ class MetaTrainer:
         optimizer: torch.optim.Optimizer | None = None,
         meta_weights: MetaWeights | None = None,
         task_keys: Sequence[str] | None = None,
+        prepare_queries: Callable[[list[TensorDictBase], list[Any]], None] | None = None,
         **overrides: Any,
     ) -> None:
         config = config if config is not None else MetaTrainerConfig()
@@ -127,6 +135,7 @@ class MetaTrainer:
         self.task_sampler = task_sampler
         self.support_loss = support_loss
         self.query_loss = query_loss
+        self.prepare_queries = prepare_queries
 
         if optimizer is None:
             trainable = [p for p in params if p.requires_grad]
@@ -214,10 +223,20 @@ class MetaTrainer:
         if len(tasks) != K:
             raise ValueError(f"got {len(tasks)} tasks, expected num_tasks={K}")
         query_losses, support_losses = [], []
-        for task in tasks:
-            adapted, s_losses = self.adapt(task, return_losses=True)
-            support_losses.append(s_losses[0] if s_losses else None)
-            query_losses.append(total_loss(self.query_loss(adapted, task)))
+        if self.prepare_queries is None:
+            for task in tasks:
+                adapted, s_losses = self.adapt(task, return_losses=True)
+                support_losses.append(s_losses[0] if s_losses else None)
+                query_losses.append(total_loss(self.query_loss(adapted, task)))
+        else:  # every task adapted first, then the hook (e.g. all query data at once), then the losses
+            adapted_all = []
+            for task in tasks:
+                adapted, s_losses = self.adapt(task, return_losses=True)
+                support_losses.append(s_losses[0] if s_losses else None)
+                adapted_all.append(adapted)
+            self.prepare_queries(adapted_all, tasks)
+            for adapted, task in zip(adapted_all, tasks):
+                query_losses.append(total_loss(self.query_loss(adapted, task)))
         query = torch.stack(query_losses)  # (K,)
         W = self.meta_weights.step(query.detach())  # (K,)
         meta_loss = weighted_meta_loss(query, W)
@@ -306,9 +325,16 @@ class MetaTrainer:
         tasks = self.sample_tasks() if tasks is None else list(tasks)
         xi = self.params.detach()
         pre, post = [], []
-        for task in tasks:
-            pre.append(self._eval_loss(xi, task))
-            post.append(self._eval_loss(self.adapt(task, first_order=True).detach(), task))
+        if self.prepare_queries is None:
+            for task in tasks:
+                pre.append(self._eval_loss(xi, task))
+                post.append(self._eval_loss(self.adapt(task, first_order=True).detach(), task))
+        else:
+            adapted = [self.adapt(task, first_order=True).detach() for task in tasks]
+            self.prepare_queries(adapted, tasks)
+            for a, task in zip(adapted, tasks):
+                pre.append(self._eval_loss(xi, task))
+                post.append(self._eval_loss(a, task))
         return {"pre_adapt_loss": sum(pre) / len(pre), "post_adapt_loss": sum(post) / len(post)}
 
     @property
