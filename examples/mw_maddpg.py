@@ -185,6 +185,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "except 20 for --budget test)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds to run (mean ± std over them)")
     p.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:N")
+    p.add_argument("--collector", choices=("direct", "process", "ray"), default=None,
+                   help="TorchRL collection backend: direct (everything in this process), process (worker "
+                        "processes) or ray (Ray actors, on a local Ray or the recipes' ray_address cluster; needs "
+                        "pip install 'uavswarm[distributed]'). Meta-training gets one worker per task (tasks.collector: "
+                        "every task's support, then query data collected at once, each worker with its own task's "
+                        "weights); the MADDPG runs (pre-training of maddpg and dr-maddpg, every arm's adaptation) get "
+                        "--num-collectors (train.collector); default: the recipes' own")
+    p.add_argument("--num-collectors", type=int, default=None,
+                   help="worker processes or Ray actors of the MADDPG runs with --collector process or ray "
+                        "(default 2; meta-training always has one per task)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (1 keeps the CPU time an honest estimate of unshared wall time)")
     p.add_argument("--logger", default="csv", choices=["csv", "wandb", "none"],
@@ -215,6 +225,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--max-steps={args.max_steps} must be >= 1")
     if args.threads < 1:
         p.error(f"--threads={args.threads} must be >= 1")
+    if args.num_collectors is not None:
+        if args.num_collectors < 1:
+            p.error(f"--num-collectors={args.num_collectors} must be >= 1")
+        if args.collector in (None, "direct") and args.num_collectors != 1:
+            p.error(f"--num-collectors={args.num_collectors} needs --collector process or ray")
+    elif args.collector is not None:
+        args.num_collectors = 1 if args.collector == "direct" else 2
     if len(set(args.seeds)) != len(args.seeds):
         p.error(f"--seeds {args.seeds} repeats a seed")
     if not (args.device == "cpu" or args.device.startswith("cuda") or args.device == "mps"):
@@ -253,6 +270,8 @@ def scaled_meta_recipe(recipe: MetaRecipeConfig, args: argparse.Namespace, seed:
     if args.max_steps is not None:
         max_steps = args.max_steps
     logger = recipe.logger.replace(backend="none") if args.logger == "none" else recipe.logger
+    if args.collector is not None:  # one worker per task (tasks.collector)
+        tasks = tasks.replace(collector=args.collector)
     return recipe.replace(tasks=tasks, meta_train=train, meta_test=test, network=network, maddpg=maddpg,
                           max_steps=max_steps, logger=logger)
 
@@ -264,6 +283,8 @@ def scaled_maddpg_recipe(recipe: RecipeConfig, meta: MetaRecipeConfig, args: arg
     if BUDGETS[args.budget] is not None:
         train = train.replace(num_envs=test.num_envs, frames_per_batch=test.frames_per_batch,
                               warmup_frames=test.warmup_frames)
+    if args.collector is not None:
+        train = train.replace(collector=args.collector, num_collectors=args.num_collectors)
     return recipe.replace(train=train, network=meta.network,
                           maddpg=recipe.maddpg.replace(updates_per_batch=meta.maddpg.updates_per_batch))
 
@@ -327,17 +348,19 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
         frames = args.pretrain_frames or meta_training_frames(mw_recipe)
         scenarios = TRAIN_SCENARIOS if method == "maddpg" else ("random",)  # random: a new layout per battle
         xi, _ = pretrain_maddpg(recipe, scenarios, frames=frames, seed=seed, device=args.device,
+                                collector=args.collector, num_collectors=args.num_collectors,
                                 logger=logger, max_steps=mw_recipe.max_steps, progress=progress)
         info["pretrain_frames"] = frames
         info["pretrain_scenarios"] = list(scenarios)
         info["learner"] = learner_config(recipe)
     else:
         recipe = recipes[method](seed)
-        trainer = MetaMADDPGTrainer(recipe, device=args.device, logger=logger, output_dir=unit_dir)
-        checkpoint = trainer.checkpoints.latest_readable() if args.resume else None  # skips unreadable ones
-        if checkpoint is not None:
-            trainer.resume(checkpoint)
-        trainer.train(progress=progress)
+        with MetaMADDPGTrainer(recipe, device=args.device, logger=logger, output_dir=unit_dir) as trainer:
+            # the with block ends the task collectors' workers (--collector process / ray), also on errors
+            checkpoint = trainer.checkpoints.latest_readable() if args.resume else None  # skips unreadable ones
+            if checkpoint is not None:
+                trainer.resume(checkpoint)
+            trainer.train(progress=progress)
         trainer.save_initialization()
         xi = trainer.initialization()
         info["pretrain_frames"] = trainer.frames
@@ -357,6 +380,7 @@ def run_unit(method: str, seed: int, recipes: dict, args: argparse.Namespace, ou
     for scenario in TEST_SCENARIOS:
         test_logger = make_logger(args, out, f"{method}-seed{seed}-{scenario}")
         res = meta_test(xi, recipe, scenario, seed=seed, device=args.device, test=shared_test,
+                        collector=args.collector, num_collectors=args.num_collectors,
                         max_steps=mw_recipe.max_steps, progress=progress, logger=test_logger)
         close_logger(test_logger)
         info["test"][scenario] = res.summary()

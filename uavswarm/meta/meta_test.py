@@ -92,18 +92,29 @@ def _scenario(recipe, name: str, max_steps: int | None) -> ScenarioConfig:
     return scenario_config(name, **({} if max_steps is None else {"max_steps": max_steps}))
 
 
-def _env_fn(scenario: ScenarioConfig, device: str, counter: list[int] | None = None):
+class _EnvFn:
     """``env_fn`` of a :class:`MADDPGTrainer`; with ``counter``, the env steps of every env but the
     first (the trainer's training env, built first) are added to ``counter[0]``: what the gate's
-    evaluations play."""
-    built = [0]
+    evaluations play.
 
-    def env_fn(num_envs: int, seed: int):
+    A class, not a closure, so that it pickles to the workers of the ``"process"`` and ``"ray"``
+    collector backends; a pickled copy counts nothing (its steps are collected frames, which
+    the trainer counts itself).
+    """
+
+    def __init__(self, scenario: ScenarioConfig, device: str, counter: list[int] | None = None) -> None:
+        self.scenario, self.device, self.counter, self.built = scenario, device, counter, 0
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "counter": None}
+
+    def __call__(self, num_envs: int, seed: int):
         from uavswarm.envs import SwarmEnv
 
-        env = SwarmEnv(scenario, num_envs=num_envs, device=device, seed=seed)
-        built[0] += 1
-        if counter is not None and built[0] > 1:
+        env = SwarmEnv(self.scenario, num_envs=num_envs, device=self.device, seed=seed)
+        self.built += 1
+        counter = self.counter
+        if counter is not None and self.built > 1:
             step = env._step
 
             def counted_step(tensordict):
@@ -113,7 +124,18 @@ def _env_fn(scenario: ScenarioConfig, device: str, counter: list[int] | None = N
             env._step = counted_step
         return env
 
-    return env_fn
+
+def _env_fn(scenario: ScenarioConfig, device: str, counter: list[int] | None = None) -> _EnvFn:
+    """``env_fn`` of a :class:`MADDPGTrainer` on ``scenario`` (see :class:`_EnvFn`)."""
+    return _EnvFn(scenario, device, counter)
+
+
+def _with_collector(train: TrainConfig, collector: str | None, num_collectors: int | None) -> TrainConfig:
+    """``train`` with another collection backend (``None``: keep its own)."""
+    changes = {k: v for k, v in (("collector", collector), ("num_collectors", num_collectors)) if v is not None}
+    if collector == "direct" and num_collectors is None:
+        changes["num_collectors"] = 1
+    return train.replace(**changes) if changes else train
 
 
 def maddpg_recipe_for(
@@ -126,6 +148,8 @@ def maddpg_recipe_for(
     test: MetaTestConfig | None = None,
     progress: bool = False,
     anneal_frames: int | None = None,
+    collector: str | None = None,
+    num_collectors: int | None = None,
 ) -> RecipeConfig:
     """The :class:`RecipeConfig` of a MADDPG run on ``scenario`` with ``recipe``'s MADDPG settings.
 
@@ -142,6 +166,9 @@ def maddpg_recipe_for(
             meta recipe, the MADDPG recipe's own ``[train]`` sizes and ``[eval]`` otherwise).
         progress: tqdm bar of the MADDPG loop.
         anneal_frames: ``[exploration] annealing_frames`` of the run (``None``: the recipe's).
+        collector: the run's ``train.collector`` (``"direct"``, ``"process"``, ``"ray"``;
+            ``None``: a MADDPG recipe's own, ``"direct"`` otherwise).
+        num_collectors: the run's ``train.num_collectors`` (``None``: as ``collector``).
 
     With a ``test`` (or a meta recipe's ``[meta_test]``) whose ``revert_margin`` is set, the run
     has the policy gate (``train.revert_margin``, ``eval_every = test.gate_every``,
@@ -174,6 +201,7 @@ def maddpg_recipe_for(
             progress_bar=progress,
         )
         eval_cfg = EvalConfig(scenarios=(scenario,), battles=test.eval_battles, seed=test.eval_seed)
+    train = _with_collector(train, collector, num_collectors)
     tables = {name: getattr(recipe, name) for name in ("maddpg", "network", "exploration", "replay", "logger")}
     if anneal_frames is not None:
         tables["exploration"] = tables["exploration"].replace(annealing_frames=int(anneal_frames))
@@ -198,6 +226,8 @@ def meta_test(
     test: MetaTestConfig | None = None,
     max_steps: int | None = None,
     progress: bool = False,
+    collector: str | None = None,
+    num_collectors: int | None = None,
 ) -> MetaTestResult:
     """Evaluate ξ on ``scenario``, adapt it by MADDPG training for ``frames``, evaluate again.
 
@@ -214,6 +244,11 @@ def meta_test(
         max_steps: battle length override (default: a meta recipe's ``max_steps``; ``None``
             keeps the scenario's).
         progress: tqdm bar over the adaptation frames.
+        collector: the adaptation run's collection backend (``train.collector``: ``"direct"``,
+            ``"process"``, ``"ray"``; ``None``: a MADDPG recipe's own, ``"direct"`` otherwise).
+            The workers are ended when the adaptation ends (the returned trainer's
+            ``policy`` and ``evaluate`` run in this process).
+        num_collectors: its ``train.num_collectors`` (``None``: as ``collector``).
 
     The adaptation runs collection by collection until ``frames`` adaptation frames are spent:
     the collected frames plus, with the policy gate (``test.revert_margin``), every env step of
@@ -241,7 +276,7 @@ def meta_test(
     device = str(device)
     anneal = None if test.anneal_fraction is None else max(1, round(test.anneal_fraction * frames))
     mrecipe = maddpg_recipe_for(recipe, scenario, frames=frames, seed=seed, device=device, test=given_test,
-                                anneal_frames=anneal)
+                                anneal_frames=anneal, collector=collector, num_collectors=num_collectors)
     scenario_cfg = _scenario(recipe, scenario, max_steps)
     gate_counter = [0]
     trainer = MADDPGTrainer(mrecipe, device=device, logger=logger, output_dir=None,
@@ -258,29 +293,32 @@ def meta_test(
     def spent() -> int:
         return trainer.frames + gate_counter[0]
 
-    curve, walls, epss = [(0, evaluation())], [0.0], [eps()]
-    per_batch = mrecipe.train.frames_per_batch
-    bar = None
-    if progress and frames > 0:
-        from tqdm.auto import tqdm
+    try:
+        curve, walls, epss = [(0, evaluation())], [0.0], [eps()]
+        per_batch = mrecipe.train.frames_per_batch
+        bar = None
+        if progress and frames > 0:
+            from tqdm.auto import tqdm
 
-        bar = tqdm(total=frames, unit="frame", desc=f"meta-test {scenario}", leave=False)
-    wall, collections = 0.0, 0
-    while spent() < frames:
-        start, gate_before, t0 = spent(), gate_counter[0], time.perf_counter()
-        trainer.train(per_batch, progress=False)  # one collection, its updates, the gate when due
-        if gate_counter[0] > gate_before:  # the gate's battles are adaptation frames: the schedule moves on
-            trainer.learner.step_exploration(gate_counter[0] - gate_before)
-        wall += time.perf_counter() - t0
-        collections += 1
-        if (test.eval_every and collections % test.eval_every == 0) or spent() >= frames:
-            curve.append((spent(), evaluation()))
-            walls.append(wall)
-            epss.append(eps())
+            bar = tqdm(total=frames, unit="frame", desc=f"meta-test {scenario}", leave=False)
+        wall, collections = 0.0, 0
+        while spent() < frames:
+            start, gate_before, t0 = spent(), gate_counter[0], time.perf_counter()
+            trainer.train(per_batch, progress=False)  # one collection, its updates, the gate when due
+            if gate_counter[0] > gate_before:  # the gate's battles are adaptation frames: the schedule moves on
+                trainer.learner.step_exploration(gate_counter[0] - gate_before)
+            wall += time.perf_counter() - t0
+            collections += 1
+            if (test.eval_every and collections % test.eval_every == 0) or spent() >= frames:
+                curve.append((spent(), evaluation()))
+                walls.append(wall)
+                epss.append(eps())
+            if bar is not None:
+                bar.update(min(spent(), frames) - min(start, frames))
         if bar is not None:
-            bar.update(min(spent(), frames) - min(start, frames))
-    if bar is not None:
-        bar.close()
+            bar.close()
+    finally:
+        trainer.close()  # the collector's workers, if any; policy and evaluation stay usable
     return MetaTestResult(
         scenario=scenario, frames=spent(), before=curve[0][1], after=curve[-1][1], curve=curve, trainer=trainer,
         wall_seconds=walls, gate_frames=gate_counter[0], eps=epss,
@@ -298,6 +336,8 @@ def pretrain_maddpg(
     switch_every: int | None = None,
     max_steps: int | None = None,
     progress: bool = False,
+    collector: str | None = None,
+    num_collectors: int | None = None,
 ) -> tuple[dict, MADDPGTrainer]:
     """The MADDPG baseline: no meta-training, plain MADDPG on the training scenarios.
 
@@ -320,6 +360,9 @@ def pretrain_maddpg(
             battles now draw their layout at their own reset.
         max_steps: battle length override (default: a meta recipe's ``max_steps``).
         progress: tqdm bar.
+        collector: the run's collection backend (``train.collector``; ``None``: a MADDPG
+            recipe's own, ``"direct"`` otherwise); its workers are ended when training ends.
+        num_collectors: its ``train.num_collectors`` (``None``: as ``collector``).
 
     Returns:
         ``(ξ, trainer)`` with ξ as :func:`initialization_state` output.
@@ -343,9 +386,13 @@ def pretrain_maddpg(
     if device is None:
         device = recipe.meta_train.device if isinstance(recipe, MetaRecipeConfig) else recipe.train.device
     device = str(device)
-    mrecipe = maddpg_recipe_for(recipe, scenarios[0], frames=frames, seed=seed, device=device, progress=progress)
+    mrecipe = maddpg_recipe_for(recipe, scenarios[0], frames=frames, seed=seed, device=device, progress=progress,
+                                collector=collector, num_collectors=num_collectors)
     configs = [_scenario(recipe, name, max_steps) for name in scenarios]
     scenario = configs[0] if len(configs) == 1 else layout_set(configs)
     trainer = MADDPGTrainer(mrecipe, device=device, logger=logger, output_dir=None, env_fn=_env_fn(scenario, device))
-    trainer.train(frames, progress=progress)
+    try:
+        trainer.train(frames, progress=progress)
+    finally:
+        trainer.close()  # the collector's workers, if any
     return initialization_state(trainer.learner), trainer
