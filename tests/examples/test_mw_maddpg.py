@@ -107,7 +107,8 @@ def test_help_explains_every_option(example, capsys):
     for option in ("--options", "--recipe-mw", "--recipe-maml", "--recipe-maddpg", "--adapt-gate", "--no-report",
                    "--methods", "--budget", "--iterations",
                    "--adapt-frames", "--pretrain-frames", "--max-steps", "--seeds", "--device", "--threads",
-                   "--logger", "--wandb-online", "--output-dir", "--resume", "--no-gif", "--no-references", "--no-progress"):
+                   "--logger", "--wandb-online", "--output-dir", "--resume", "--no-gif", "--no-references", "--no-progress",
+                   "--collector", "--num-collectors"):
         assert option in text
 
 
@@ -149,6 +150,32 @@ def test_options_select_the_recipe_set_and_recipe_flags_override_it(example):
     for name in ego.recipe_mw, ego.recipe_maddpg:
         assert Path(name).is_file()
     assert "large" in example.BUDGETS and example.BUDGETS["large"]["adapt_frames"] > example.BUDGETS["medium"]["adapt_frames"]
+
+
+def test_collector_flags_reach_the_meta_recipes_and_every_maddpg_run(example, capsys):
+    """--collector process: meta-training with a worker per task (tasks.collector, per-task seeds);
+    the MADDPG pre-training and every adaptation run on --num-collectors workers (default 2).
+    Checked on the recipes and the adaptation's MADDPG recipe, without starting workers."""
+    from uavswarm.meta.meta_test import maddpg_recipe_for
+
+    args = example.parse_args(["--budget", "test", "--collector", "process"])
+    assert args.num_collectors == 2
+    base = example.load_base_recipes(args)
+    meta = example.scaled_meta_recipe(base["mw-maddpg"], args, 0)
+    assert meta.tasks.collector == "process" and meta.tasks.seeding == "per_task"
+    maddpg = example.scaled_maddpg_recipe(base["maddpg"], meta, args)
+    assert (maddpg.train.collector, maddpg.train.num_collectors) == ("process", 2)
+    adapt = maddpg_recipe_for(meta, "test-1", frames=128, seed=0, device="cpu", test=meta.meta_test,
+                              collector=args.collector, num_collectors=args.num_collectors)
+    assert (adapt.train.collector, adapt.train.num_collectors) == ("process", 2)
+    unset = example.parse_args(["--budget", "test"])
+    assert unset.collector is None and example.scaled_meta_recipe(base["mw-maddpg"], unset, 0).tasks.collector == "direct"
+    with pytest.raises(SystemExit):
+        example.parse_args(["--num-collectors", "3"])
+    assert "--num-collectors=3 needs --collector process or ray" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        example.parse_args(["--collector", "rpc"])
+    assert "invalid choice: 'rpc'" in capsys.readouterr().err
 
 
 def _benchmark():
