@@ -295,3 +295,102 @@ def test_gate_lr_factor_scales_the_actor_step_with_the_gates_verdicts(monkeypatc
     resumed = MADDPGTrainer(recipe, output_dir=tmp_path, env_fn=env_fn, resume=True)
     assert resumed.gate_lr == pytest.approx(expected[-1])
     assert all(g["lr"] == pytest.approx(expected[-1]) for g in resumed.learner.actor_optimizer.param_groups)
+
+
+# ---------------------------------------------------------------- the line-search gate (gate_rule = "line")
+def line_recipe(snapshots=(1, 3), eval_every=1, gate_actor_lr=None):
+    r = small_recipe()  # 3 updates per iteration
+    return r.replace(train=r.train.replace(eval_every=eval_every, eval_seed=77, eval_battles=3, revert_margin=15.0,
+                                           gate_rule="line", gate_snapshots=snapshots, gate_actor_lr=gate_actor_lr,
+                                           checkpoint_every=0))
+
+
+def test_line_gate_config():
+    r = small_recipe()
+    with pytest.raises(ConfigError, match="gate_rule='line' needs gate_snapshots"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_rule="line")
+    with pytest.raises(ConfigError, match="gate_snapshots=\\[4, 2\\] must be increasing"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_rule="line", gate_snapshots=[4, 2])
+    with pytest.raises(ConfigError, match="gate_snapshots"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_rule="line", gate_snapshots=[0, 2])
+    with pytest.raises(ConfigError, match="needs gate_rule = 'line'"):
+        r.train.replace(eval_every=1, revert_margin=5.0, gate_snapshots=[2])
+    with pytest.raises(ConfigError, match="gate_rule='line' needs revert_margin"):
+        r.train.replace(eval_every=1, gate_rule="line", gate_snapshots=[2])
+    with pytest.raises(ConfigError, match="goes past the 3 updates between two gate evaluations"):
+        r.replace(train=r.train.replace(eval_every=1, revert_margin=5.0, gate_rule="line", gate_snapshots=[2, 4]))
+    assert line_recipe().train.gate_snapshots == (1, 3)
+
+
+def test_line_gate_copies_the_actors_after_the_listed_updates_and_adopts_the_best_copy(monkeypatch):
+    """Copies after updates 1 and 3 of the interval; the copy that beats the incumbent on the shared
+    battles becomes the incumbent and the learner's actors, otherwise the learner is restored to a
+    winning incumbent (gate_actor_lr from then on) or, before any win, trains on."""
+    trainer = MADDPGTrainer(line_recipe(gate_actor_lr=1e-6), env_fn=env_fn)
+    copies = []
+    real_state = trainer.learner.actor_state
+
+    def spy():
+        state = real_state()
+        copies.append((trainer.learner.num_updates, state))
+        return state
+
+    monkeypatch.setattr(trainer.learner, "actor_state", spy)
+    scores = iter([[(0.0, 1.0), (0.0, 2.0), (0.0, 0.5)],     # reward breaks the tie: copy 1 (after 1 update)
+                   [(50.0, 5.0), (40.0, 9.0), (50.0, 5.0)],  # no copy above the incumbent: restored
+                   [(0.0, 0.0), (0.0, 0.0), (0.0, 0.0)]])
+    calls = []
+
+    def fake(actors, states, env, battles, seed, scratch=None):
+        calls.append((len(states), battles, seed, env.batch_size[0]))
+        assert len(states) == 3 and all(a is b for a, b in zip(states[1:], [s for _, s in copies[-2:]]))
+        return [_result(*x) for x in next(scores)]
+
+    monkeypatch.setattr(pop, "evaluate_population", fake)
+    trainer.train(frames=32, progress=False)  # one iteration of 3 updates (the warm-up batch is this one): gate 1
+    assert [n for n, _ in copies] == [1, 3] and calls[-1][:2] == (3, 3) and calls[-1][3] == 9
+    adopted = copies[0][1]
+    for k, v in trainer._acting.state_dict().items():
+        assert torch.equal(v, adopted["modules"]["actors." + k]), k
+    for k, v in trainer.learner.state_dict().items():
+        if k in adopted["modules"]:
+            assert torch.equal(v, adopted["modules"][k]), k
+    assert trainer.line_adopted == 1 and trainer.reverts == 0
+    assert trainer.learner.actor_optimizer.param_groups[0]["lr"] == trainer.recipe.maddpg.actor_lr
+    trainer.train(frames=32, progress=False)  # gate 2: restored to the (winning) incumbent
+    assert trainer.reverts == 1 and trainer.line_adopted == 1
+    for k, v in trainer.learner.state_dict().items():
+        if k in adopted["modules"]:
+            assert torch.equal(v, adopted["modules"][k]), k
+    assert trainer.learner.actor_optimizer.param_groups[0]["lr"] == 1e-6
+    trainer.train(frames=32, progress=False)  # gate 3: no copy better, but the incumbent wins nothing: train on
+    assert trainer.reverts == 1 and trainer.line_adopted == 1
+    assert [c[2] for c in calls] == [77, 78, 79]
+    current = {k: v.clone() for k, v in trainer.learner.actors.state_dict().items()}
+    for k, v in trainer._acting.state_dict().items():
+        assert torch.equal(v, current[k]), k  # the learner's actors are the incumbent now
+
+
+def test_line_gate_waits_without_copies_and_resumes_mid_interval(tmp_path):
+    """A gate before the first listed update count decides nothing; a checkpoint between two gates
+    keeps the copies taken so far, so a run resumed there ends as the run without the stop."""
+    recipe = line_recipe(snapshots=(2, 6), eval_every=2)
+    recipe = recipe.replace(train=recipe.train.replace(checkpoint_every=1))
+    full = MADDPGTrainer(recipe, output_dir=tmp_path / "full", env_fn=env_fn)
+    full.train(frames=64, progress=False)  # 2 iterations, 6 updates: copies after 2 and 6, one gate
+    part = MADDPGTrainer(recipe, output_dir=tmp_path / "part", env_fn=env_fn)
+    part.train(frames=32, progress=False)  # 3 updates: one copy (after 2), no gate yet (every 2 iterations)
+    assert len(part._snapshots) == 1 and part._gate_updates == 3 and part.population_gates == 0
+    resumed = MADDPGTrainer(recipe, output_dir=tmp_path / "part", env_fn=env_fn, resume=True)
+    assert resumed._gate_updates == 3 and len(resumed._snapshots) == 1
+    for k, v in resumed._snapshots[0]["modules"].items():
+        assert torch.equal(v, part._snapshots[0]["modules"][k]), k
+    resumed.train(frames=32, progress=False)
+    assert full.population_gates == resumed.population_gates == 1
+    assert (full.line_adopted, full.reverts) == (resumed.line_adopted, resumed.reverts)
+    for k, v in resumed._acting.state_dict().items():
+        assert torch.equal(v, full._acting.state_dict()[k]), k
+    early = line_recipe(snapshots=(3,), eval_every=1)
+    early = MADDPGTrainer(early.replace(train=early.train.replace(warmup_frames=64)), env_fn=env_fn)
+    early.train(frames=32, progress=False)  # a warm-up iteration has no update: the gate waits
+    assert early.population_gates == 0 and early.reverts == 0

@@ -104,6 +104,14 @@ def test_paired_recipe_is_the_gated_recipe_with_the_paired_gate():
         assert getattr(paired, table) == getattr(gated, table), table
 
 
+def test_line_recipe_is_the_gated_recipe_with_the_line_search_gate():
+    gated = load_recipe(RECIPES / "maddpg_rper_forget_ego_gated.toml")
+    line = load_recipe(RECIPES / "maddpg_rper_forget_ego_line.toml")
+    assert line.train == gated.train.replace(gate_rule="line", gate_snapshots=(1, 4, 16, 64), gate_actor_lr=None)
+    for table in ("maddpg", "network", "exploration", "replay", "logger", "eval"):
+        assert getattr(line, table) == getattr(gated, table), table
+
+
 def test_every_maddpg_recipe_file_loads():
     files = sorted(RECIPES.glob("maddpg*.toml"))
     assert len(files) >= 5

@@ -342,7 +342,20 @@ class TrainConfig(Config):
             incumbent as champion: a candidate that scores at least as high replaces it, one
             within ``revert_margin`` below trains on without being adopted, one further below
             is restored to it (``MADDPGTrainer.paired_gate``; ``docs/maddpg.md``, "The champion
-            gate"). Needs ``revert_margin``.
+            gate"). ``"line"``: a line search along the critic's gradient, judged by battles:
+            the learner keeps copies of its actors after each of ``gate_snapshots`` updates
+            since the last gate; the incumbent and those copies play the same fresh battles,
+            and the copy with the largest gain becomes the incumbent — and the learner's
+            actors, which train on from it — if it beats the incumbent in a paired test (no lower success rate, a per-battle reward gain that
+            the spread across battles does not explain: ``trainer.paired_improvement``);
+            otherwise the learner's actors are restored to the incumbent (before the incumbent
+            wins any battle the last copy becomes the incumbent instead). ``gate_actor_lr`` applies from the first
+            restore on (``MADDPGTrainer.line_gate``; ``docs/maddpg.md``, "The line-search
+            gate"). Needs ``revert_margin`` (the switch of the gate; the line search itself has
+            no margin) and ``gate_snapshots``.
+        gate_snapshots: with ``gate_rule = "line"``: after how many updates since the last
+            gate evaluation the learner's actors are copied as candidates, increasing, each at
+            most ``eval_every × maddpg.updates_per_batch`` (e.g. ``[4, 16, 64]``).
         checkpoint_every: save a checkpoint every this many iterations; 0 disables.
         keep_checkpoints: how many complete checkpoints to keep.
         progress_bar: show a tqdm bar.
@@ -385,6 +398,7 @@ class TrainConfig(Config):
     gate_population: int = 0
     gate_sigma: float = 3e-4
     gate_rule: str = "best"
+    gate_snapshots: tuple[int, ...] | list[int] = ()
     checkpoint_every: int = 100
     keep_checkpoints: int = 2
     progress_bar: bool = True
@@ -418,7 +432,16 @@ class TrainConfig(Config):
         check_range("gate_sigma", self.gate_sigma, 0.0, 1.0, low_open=True)
         if self.gate_population and self.revert_margin is None:
             raise ConfigError(f"gate_population={self.gate_population} needs revert_margin (the gate it adds candidates to)")
-        check_choice("gate_rule", self.gate_rule, ("best", "paired", "champion"))
+        check_choice("gate_rule", self.gate_rule, ("best", "paired", "champion", "line"))
+        self.gate_snapshots = tuple(self.gate_snapshots)
+        for k in self.gate_snapshots:
+            check_range("gate_snapshots", k, 1)
+        if list(self.gate_snapshots) != sorted(set(self.gate_snapshots)):
+            raise ConfigError(f"gate_snapshots={list(self.gate_snapshots)} must be increasing update counts")
+        if self.gate_rule == "line" and not self.gate_snapshots:
+            raise ConfigError("gate_rule='line' needs gate_snapshots (update counts after which the actors are copied)")
+        if self.gate_snapshots and self.gate_rule != "line":
+            raise ConfigError(f"gate_snapshots={list(self.gate_snapshots)} needs gate_rule = 'line' (got {self.gate_rule!r})")
         if self.gate_rule != "best" and self.revert_margin is None:
             raise ConfigError(f"gate_rule={self.gate_rule!r} needs revert_margin (the gate it scores for)")
         if self.gate_rule != "best" and self.gate_population:
@@ -535,6 +558,12 @@ class RecipeConfig(Config):
             raise ConfigError(
                 f"maddpg.n_step={self.maddpg.n_step} is more than the {steps} steps per battle of a collected batch "
                 f"(train.frames_per_batch / train.num_envs), where k-step targets are cut"
+            )
+        interval = self.train.eval_every * self.maddpg.updates_per_batch
+        if self.train.gate_snapshots and self.train.gate_snapshots[-1] > interval:
+            raise ConfigError(
+                f"train.gate_snapshots={list(self.train.gate_snapshots)} goes past the {interval} updates between two gate "
+                f"evaluations (train.eval_every x maddpg.updates_per_batch)"
             )
 
 

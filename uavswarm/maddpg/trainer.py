@@ -32,7 +32,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -54,7 +54,7 @@ from uavswarm.maddpg.exploration import JointPolicy
 from uavswarm.maddpg.learner import MADDPGLearner
 from uavswarm.maddpg.replay_factory import make_replay_buffer, stored_transitions
 
-__all__ = ["MADDPGTrainer", "make_logger", "make_wandb_logger", "log_media", "close_logger", "arm_name",
+__all__ = ["MADDPGTrainer", "paired_improvement", "make_logger", "make_wandb_logger", "log_media", "close_logger", "arm_name",
            "ray_init_config", "ray_remote_config"]
 
 _CHECKPOINT_VERSION = 1
@@ -331,6 +331,12 @@ class MADDPGTrainer:
         self.gate_lr: float | None = recipe.maddpg.actor_lr if tcfg.gate_lr_factor is not None else None
         self._population_env = None
         self._population_actors: list = []
+        #: ``gate_rule = "line"``: updates since the last gate evaluation and the actor copies
+        #: taken after ``train.gate_snapshots`` of them (see :meth:`line_gate`)
+        self._gate_updates = 0
+        self._snapshots: list[dict] = []
+        #: line-search gates that adopted a copy (see :meth:`line_gate`)
+        self.line_adopted = 0
         if logger is None and self.output_dir is not None:
             logger = make_logger(recipe, self.output_dir)
         self.logger = logger
@@ -482,12 +488,18 @@ class MADDPGTrainer:
                 if self.ready_to_learn():
                     for _ in range(self.recipe.maddpg.updates_per_batch):
                         losses.append(self.train_step())
+                        if tcfg.gate_rule == "line":
+                            self._gate_updates += 1
+                            if self._gate_updates in tcfg.gate_snapshots:
+                                self._snapshots.append(self.learner.actor_state())
                 t2 = time.perf_counter()
                 self.iterations += 1
                 last = self._iteration_metrics(losses, t1 - t0, t2 - t1)
                 if tcfg.eval_every and self.iterations % tcfg.eval_every == 0:
                     if tcfg.gate_rule in ("paired", "champion"):
                         result, reverted = self.paired_gate()
+                    elif tcfg.gate_rule == "line":
+                        result, reverted = self.line_gate()
                     elif tcfg.gate_population and self.reverts > 0:  # from the gate's first rejection on
                         result, reverted = self.population_gate()
                     else:  # the candidate: the learner's own actors (the same as `policy` without a gate)
@@ -497,6 +509,10 @@ class MADDPGTrainer:
                     if tcfg.revert_margin is not None:
                         last["eval/reverted"] = float(reverted)
                         last["eval/reverts"] = float(self.reverts)
+                    if tcfg.gate_rule == "line":
+                        last["eval/incumbent_success_rate"] = self._last_incumbent_score
+                        last["eval/line_adopted"] = float(self.line_adopted)
+                        last["eval/actor_lr"] = float(self.learner.actor_optimizer.param_groups[0]["lr"])
                     if tcfg.gate_rule in ("paired", "champion"):
                         last["eval/incumbent_success_rate"] = self._last_incumbent_score
                         last["eval/actor_lr"] = float(self.learner.actor_optimizer.param_groups[0]["lr"])
@@ -731,6 +747,67 @@ class MADDPGTrainer:
         self._apply_gate_actor_lr()
         return trained, True
 
+    def line_gate(self) -> tuple[EvalResult, bool]:
+        """One gate evaluation under ``train.gate_rule = "line"``: a line search along the critic's gradient.
+
+        The critic's action gradient gives the direction, the battles choose how far to go
+        along it. Since the last gate the learner copied its actors after each of
+        ``train.gate_snapshots`` updates (:meth:`train` does); the incumbent and these
+        copies play the same ``eval_battles`` fresh noise-free battles each, in one batched
+        env on the seed ``eval_seed + k`` of the ``k``-th gate on fresh battles, with common
+        random numbers (:attr:`SwarmEnv.random_blocks <uavswarm.envs.SwarmEnv.random_blocks>`).
+        The copy with the highest ``(success rate, mean reward)`` becomes the incumbent, and
+        the learner's actors (with their targets and optimizer state) are set to it, when that
+        pair is above the incumbent's (:func:`paired_improvement`: a paired test on the
+        per-battle reward, no loss of success rate); otherwise the learner's actors are
+        restored to the incumbent. Before the incumbent wins any of the gate's battles there is
+        nothing to protect: without a better copy the last copy becomes the incumbent and the
+        learner trains on from it, as under the default gate. :meth:`track_best` sees the
+        evaluation of the policy the learner goes on with. With ``train.gate_actor_lr`` the actors step at
+        that rate from the first restore on (``docs/maddpg.md``, "The line-search gate").
+        Without any copy yet (fewer updates than the first snapshot) the gate waits.
+
+        Returns:
+            ``(result, reverted)``: the evaluation of the last copy (the learner's actors
+            before the gate's decision; the incumbent's when there is none) and whether the
+            learner's actors were restored to the incumbent.
+
+        Examples:
+            >>> # result, reverted = trainer.line_gate()   # what train() calls with gate_rule = "line"
+        """
+        from uavswarm.maddpg.population import evaluate_population
+
+        tcfg = self.recipe.train
+        snapshots, self._snapshots, self._gate_updates = self._snapshots, [], 0
+        if not snapshots:
+            return self.evaluate(seed=tcfg.eval_seed, policy=self.policy), False
+        n, battles = len(snapshots) + 1, tcfg.eval_battles
+        seed = (tcfg.eval_seed if tcfg.eval_seed is not None else self.recipe.eval.seed) + self.population_gates
+        if self._population_env is None or self._population_env.batch_size[0] != n * battles:
+            self._population_env = _paired_env(self._env_fn(n * battles, seed), n)
+        results = evaluate_population(self.learner.actors, [self.incumbent, *snapshots], self._population_env,
+                                      battles, seed, scratch=self._population_actors)
+        self.population_gates += 1
+        self._last_incumbent_score = float(results[0].success_rate.mean)
+        best = paired_improvement(results[0], results[1:])
+        if best is not None:
+            self.learner.load_actor_state(snapshots[best])
+            self._set_incumbent(snapshots[best])
+            self.track_best(results[1 + best])
+            self.line_adopted += 1
+            self._apply_gate_actor_lr()
+            return results[-1], False
+        if self._last_incumbent_score == 0:  # nothing won yet, nothing to protect: train on from the last copy
+            self.learner.load_actor_state(snapshots[-1])
+            self._set_incumbent(snapshots[-1])
+            self.track_best(results[-1])
+            return results[-1], False
+        self.learner.load_actor_state(self.incumbent)
+        self.track_best(results[0])  # the learner's actors are the incumbent again
+        self.reverts += 1
+        self._apply_gate_actor_lr()
+        return results[-1], True
+
     def _step_gate_lr(self, factor: float | None) -> None:
         """``train.gate_lr_factor``: scale the actors' rate by ``factor`` within its bounds and apply it."""
         if factor is None or self.gate_lr is None:
@@ -788,7 +865,9 @@ class MADDPGTrainer:
             "learner": self.learner.full_state_dict(),
             "counters": {"frames": self.frames, "iterations": self.iterations, "episodes": self.episodes,
                          "reverts": self.reverts, "population_gates": self.population_gates,
-                         "perturbed_accepted": self.perturbed_accepted, "gate_lr": self.gate_lr},
+                         "perturbed_accepted": self.perturbed_accepted, "gate_lr": self.gate_lr,
+                         "line_adopted": self.line_adopted, "gate_updates": self._gate_updates},
+            "gate_snapshots": self._snapshots,
             "recent_episodes": [list(x) for x in self._recent],
             "rng": get_rng_state(),
             "buffer_rng": self._buffer_rng.get_state(),
@@ -848,6 +927,9 @@ class MADDPGTrainer:
         self.reverts = int(state["counters"].get("reverts", 0))
         self.population_gates = int(state["counters"].get("population_gates", 0))
         self.perturbed_accepted = int(state["counters"].get("perturbed_accepted", 0))
+        self.line_adopted = int(state["counters"].get("line_adopted", 0))
+        self._gate_updates = int(state["counters"].get("gate_updates", 0))
+        self._snapshots = list(state.get("gate_snapshots") or [])
         if self.gate_lr is not None and state["counters"].get("gate_lr") is not None:
             self.gate_lr = float(state["counters"]["gate_lr"])
         self._recent.clear()
@@ -871,6 +953,61 @@ class MADDPGTrainer:
 
 
 # ---------------------------------------------------------------------------- env factories
+#: One-sided 95 % normal quantile: the line-search gate's bar for a paired reward gain.
+LINE_GATE_Z = 1.645
+
+
+def paired_improvement(incumbent: EvalResult, candidates: Sequence[EvalResult], z: float = LINE_GATE_Z) -> int | None:
+    """The line-search gate's verdict: the index of the candidate that beats ``incumbent``, or ``None``.
+
+    All results must come from the same battles, battle ``i`` of each (common random numbers,
+    :func:`~uavswarm.maddpg.population.evaluate_population`). A candidate qualifies when its
+    success rate is at least the incumbent's and its mean per-battle reward gain
+    ``d_i = r_i − r_i^incumbent`` passes a one-sided paired test, ``mean(d) > z · std(d) / √n``
+    (the episode reward holds the win's +10 and the command post's +5, so it ranks battles
+    won first). Of the qualifying candidates the one with the largest mean gain wins. A
+    candidate that plays exactly as the incumbent (every ``d_i = 0``) never qualifies; one
+    whose battles differ from the incumbent's in only ``k``, each by the same gain, passes
+    from ``k = 3`` on (the statistic is about ``√k``); one that differs in many needs a gain
+    that the spread across battles does not explain.
+
+    Args:
+        incumbent: the incumbent's evaluation.
+        candidates: the candidates' evaluations on the same battles.
+        z: the test's quantile (default :data:`LINE_GATE_Z`).
+
+    Returns:
+        The index into ``candidates``, or ``None`` when none qualifies.
+
+    Examples:
+        >>> from uavswarm.maddpg.evaluation import summarize, METRICS
+        >>> def res(wins, reward):
+        ...     t = {m: torch.zeros(len(wins)) for m in METRICS}
+        ...     t.update(success_rate=torch.tensor(wins) * 100.0, reward=torch.tensor(reward))
+        ...     return summarize(t)
+        >>> inc = res([1., 0., 0., 0., 0., 1.], [15., 1., 1., 1., 1., 15.])
+        >>> three = res([1., 1., 1., 1., 0., 1.], [15., 15., 15., 15., 1., 15.])  # 3 more battles won
+        >>> one = res([1., 1., 0., 0., 0., 1.], [15., 15., 1., 1., 1., 15.])      # 1 more: could be luck
+        >>> paired_improvement(inc, [one, three]), paired_improvement(inc, [one])
+        (1, None)
+        >>> paired_improvement(inc, [inc]) is None
+        True
+    """
+    r0 = incumbent.per_battle["reward"].to(torch.float64)
+    best, best_gain = None, 0.0
+    for i, cand in enumerate(candidates):
+        r = cand.per_battle["reward"].to(torch.float64)
+        if r.shape != r0.shape:
+            raise ValueError(f"candidate {i} played {r.numel()} battles, the incumbent {r0.numel()}: not the same battles")
+        if cand.success_rate.mean < incumbent.success_rate.mean:
+            continue
+        d = r - r0
+        gain = float(d.mean())
+        if gain > z * float(d.std(unbiased=True) if d.numel() > 1 else 0.0) / math.sqrt(d.numel()) and gain > best_gain:
+            best, best_gain = i, gain
+    return best
+
+
 def swarm_env(scenario: str, device: str, num_envs: int, seed: int) -> EnvBase:
     """The trainer's default env: ``SwarmEnv(scenario, num_envs=..., device=..., seed=...)``.
 
