@@ -228,3 +228,19 @@ def test_prepare_queries_sees_every_adapted_task_before_the_first_query_loss():
         results.append(trainer.step())
     assert results[0] == results[1]
     assert events[2:] == [("hook", (0.5, 2.0), 2), ("query", 0.5), ("query", 2.0)]
+
+
+def test_resume_with_per_task_seeds_is_exact(tmp_path):
+    """Per-task seeds: a run resumed from its checkpoint after iteration 1 ends iteration 2 with
+    the uninterrupted run's ξ, weights and history (the collections depend on the iteration, not
+    on the collectors' past; in process, the reference of the worker backends)."""
+    recipe = parallel_recipe("direct", collection_seeds="per_task")
+    with MetaMADDPGTrainer(recipe, output_dir=tmp_path / "a") as full:
+        full.train(1, progress=False)
+        checkpoint = full.checkpoints.latest()
+        full.train(2, progress=False)
+    with MetaMADDPGTrainer(recipe, output_dir=tmp_path / "b") as resumed:
+        assert resumed.resume(checkpoint) == 1
+        resumed.train(2, progress=False)
+    assert resumed.history == full.history
+    assert all(torch.equal(a, b) for a, b in zip(xi_of(resumed).values(), xi_of(full).values()))

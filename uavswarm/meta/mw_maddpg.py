@@ -309,12 +309,12 @@ class MetaMADDPGTrainer:
         #: collector per task, in this process or in workers); ``None`` otherwise
         self.task_collectors: TaskCollectors | None = None
         self._closed = False
-        if self.per_task_seeds:
-            self.task_collectors = self._make_task_collectors(first)
         self.iteration_count = 0
         self.frames = 0
         self.history: list[dict[str, float]] = []
         self.checkpoints = CheckpointManager(self.output_dir / "checkpoints", keep=run.keep_checkpoints)
+        if self.per_task_seeds:  # last: nothing can fail after the workers start
+            self.task_collectors = self._make_task_collectors(first)
 
     # ------------------------------------------------------------------ tasks and data
     def _env_seed(self, iteration: int, slot: int) -> int:
@@ -476,7 +476,7 @@ class MetaMADDPGTrainer:
     def iteration(self) -> dict[str, float]:
         """One meta-iteration of Algorithm 1 (see the module docstring); returns its summary."""
         recipe = self.recipe
-        if self._closed:
+        if self._closed and self.task_collectors is not None:
             raise RuntimeError("the trainer is closed (its task collectors are shut down)")
         for k, task in enumerate(self.tasks):
             if not self._persistent_buffers() and self.iteration_count > 0:
