@@ -34,6 +34,12 @@ probe separates the two questions that matter there, on one shared starting poin
    made of the incumbent with one part of the candidate swapped in — the detect actor, the
    attack actor's motion columns (turn, acceleration), its target columns — play the same
    ``--drift-battles`` fresh battles (common random numbers).
+6. ``--climb GATES``: does another gate climb from the same incumbent? It restores the
+   checkpoint into a trainer of ``--climb-recipe`` (a gated recipe, e.g. the line-search
+   gate's ``recipes/maddpg_rper_forget_ego_line.toml``; its actor learning rate, or its
+   ``gate_actor_lr`` once its gate has restored a winning incumbent), trains ``GATES`` gate
+   intervals and, every 8 of them, plays the starting incumbent and the current one on the
+   same ``--climb-battles`` fresh battles (seed 999, common random numbers).
 
 Run (two seeds at a time fit the 2 cores)::
 
@@ -42,6 +48,8 @@ Run (two seeds at a time fit the 2 cores)::
     OMP_NUM_THREADS=1 python benchmarks/gate_probe.py --seed 1 --perturb --no-variants
     OMP_NUM_THREADS=1 python benchmarks/gate_probe.py --seed 21 --win 50 --drift --no-variants
     OMP_NUM_THREADS=1 python benchmarks/gate_probe.py --seed 21 --win 50 --heads --drift-lrs 3e-6 --no-variants
+    OMP_NUM_THREADS=1 python benchmarks/gate_probe.py --seed 21 --win 50 --no-variants --climb 32 \
+        --climb-recipe recipes/maddpg_rper_forget_ego_line.toml
 """
 
 from __future__ import annotations
@@ -269,6 +277,31 @@ def heads(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, b
     return rows
 
 
+def climb(recipe, scenario: str, checkpoint: Path, gates: int, battles: int) -> list[str]:
+    """Train ``gates`` gate intervals of ``recipe`` from the checkpoint; start against current incumbent, table rows."""
+    trainer = _trainer(recipe, scenario)
+    trainer.load_checkpoint(checkpoint)
+    trainer.learner.load_actor_state(trainer.incumbent)
+    if recipe.train.gate_actor_lr is None:  # the checkpoint's optimizer state carries the rate of its own gate
+        for group in (*trainer.learner.actor_optimizer.param_groups, *trainer.incumbent["actor_optimizer"]["param_groups"]):
+            group["lr"] = recipe.maddpg.actor_lr
+    trainer._apply_gate_actor_lr()
+    start = copy.deepcopy(trainer.incumbent)
+    env = _paired_env(trainer._env_fn(2 * battles, 999), 2)
+    t0, frames0, rows = time.process_time(), trainer.frames, []
+    for gate in range(1, gates + 1):
+        trainer.train(frames=recipe.train.frames_per_batch * recipe.train.eval_every, progress=False)
+        if gate % 8 and gate != gates:
+            continue
+        first, now = evaluate_population(trainer.learner.actors, [start, trainer.incumbent], env, battles, 999)
+        adopted = trainer.line_adopted if recipe.train.gate_rule == "line" else "-"
+        rows.append(f"| {gate} | {float(first.success_rate.mean):.1f} | {float(now.success_rate.mean):.1f} | "
+                    f"{float(first.reward.mean):.2f} | {float(now.reward.mean):.2f} | {adopted} | {trainer.reverts} | "
+                    f"{trainer.frames - frames0} | {time.process_time() - t0:.0f} |")
+        print(rows[-1], flush=True)
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--recipe", default=str(ROOT / "recipes" / "maddpg_rper_forget_ego_gated.toml"),
@@ -296,10 +329,16 @@ def main(argv=None) -> int:
                    help="actor learning rates of --drift (0: the actors do not step; default 3e-6 3e-7 0)")
     p.add_argument("--drift-iterations", type=int, default=8, help="iterations per --drift rate (default 8)")
     p.add_argument("--drift-battles", type=int, default=256, help="battles per policy per --drift evaluation (default 256)")
+    p.add_argument("--climb", type=int, default=0, metavar="GATES",
+                   help="train this many gate intervals of --climb-recipe from the checkpoint's incumbent")
+    p.add_argument("--climb-recipe", default=None, help="the gated recipe of --climb (default: --recipe)")
+    p.add_argument("--climb-battles", type=int, default=512, help="battles per policy of --climb's comparisons (default 512)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     args = p.parse_args(argv)
     if args.drift and (args.drift_iterations < 2 or args.drift_battles < 1 or any(lr < 0 for lr in args.drift_lrs)):
         p.error("--drift needs --drift-iterations >= 2, --drift-battles >= 1 and --drift-lrs >= 0")
+    if args.climb < 0 or args.climb_battles < 1:
+        p.error("--climb needs GATES >= 0 and --climb-battles >= 1")
     torch.set_num_threads(args.threads)
     recipe = load_recipe(args.recipe)
     if recipe.train.revert_margin is None:
@@ -321,6 +360,18 @@ def main(argv=None) -> int:
               "|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|", flush=True)
         for lr in args.drift_lrs:
             drift(recipe, args.scenario, checkpoint, lr, args.drift_iterations, args.drift_battles)
+    if args.climb:
+        climber = load_recipe(args.climb_recipe or args.recipe)
+        if climber.train.revert_margin is None:
+            raise SystemExit(f"error: {args.climb_recipe} has no policy gate (train.revert_margin)")
+        climber = climber.replace(
+            train=climber.train.replace(scenario=args.scenario, seed=args.seed, checkpoint_every=0, progress_bar=False),
+            logger=climber.logger.replace(backend="none"),
+        )
+        print(f"# climb: {climber.name} from the incumbent, {args.climb_battles} shared battles per policy (seed 999)\n"
+              "| gates | start % | incumbent % | start reward | incumbent reward | adopted copies | restores "
+              "| frames | CPU s |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|", flush=True)
+        climb(climber, args.scenario, checkpoint, args.climb, args.climb_battles)
     if args.heads:
         print("| actor lr | updates | " + " | ".join(f"{name} % (reward)" for name in HEAD_SWAPS) + " |\n"
               "|---:|---:|" + "---:|" * len(HEAD_SWAPS), flush=True)

@@ -135,3 +135,22 @@ def test_heads_scores_each_part_of_the_candidate_on_the_same_battles(tmp_path, c
     assert torch.equal(targets[..., MOTION_DIM:], a_cand["attack"][..., MOTION_DIM:])
     assert torch.equal(act["candidate's detect actor"]["detect", "action"], a_cand["detect"])
     assert torch.equal(act["candidate's detect actor"]["attack", "action"], a_inc["attack"])
+
+
+def test_climb_trains_another_gate_from_the_incumbent_and_compares_it_with_the_start(tmp_path, capsys):
+    """--climb with the line-search gate: one row per 8 gates and at the end; the starting
+    incumbent's score is the same in every row (the same shared battles)."""
+    probe = _module()
+    recipe = _gated_smoke(tmp_path)
+    line = tmp_path / "line_smoke.toml"
+    line.write_text(recipe.read_text().replace('name = "gated_smoke"', 'name = "line_smoke"').replace(
+        "revert_margin = 10.0\n", 'revert_margin = 10.0\ngate_rule = "line"\ngate_snapshots = [1, 2]\n'))
+    ckpt = tmp_path / "start"
+    assert probe.main(["--recipe", str(recipe), "--win", "0", "--checkpoint", str(ckpt), "--no-variants",
+                       "--climb", "9", "--climb-recipe", str(line), "--climb-battles", "3"]) == 0
+    out = capsys.readouterr().out
+    rows = [line.strip("|").split("|") for line in out.splitlines() if line.startswith("| 8 |") or line.startswith("| 9 |")]
+    assert len(rows) == 2 and "# climb: line_smoke" in out
+    assert rows[0][1] == rows[1][1]  # the start, on the same battles
+    with pytest.raises(SystemExit):
+        probe.main(["--climb", "-1", "--no-variants"])
