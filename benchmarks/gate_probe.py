@@ -33,7 +33,9 @@ probe separates the two questions that matter there, on one shared starting poin
    ``--drift-lrs`` rate), but every 2 iterations the incumbent, the candidate and policies
    made of the incumbent with one part of the candidate swapped in — the detect actor, the
    attack actor's motion columns (turn, acceleration), its target columns — play the same
-   ``--drift-battles`` fresh battles (common random numbers).
+   ``--drift-battles`` fresh battles (common random numbers). At the end the incumbent and
+   the candidate also play *with* the collection noise (the learner's ε, and × 0.3, × 0.1):
+   is the candidate better at the noisy play the critics are fit to?
 6. ``--climb GATES``: does another gate climb from the same incumbent? It restores the
    checkpoint into a trainer of ``--climb-recipe`` (a gated recipe, e.g. the line-search
    gate's ``recipes/maddpg_rper_forget_ego_line.toml``; its actor learning rate, or its
@@ -274,7 +276,39 @@ def heads(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, b
         rows.append(f"| {lr:g} | {trainer.learner.num_updates} | "
                     + " | ".join(f"{float(r.success_rate.mean):.1f} ({float(r.reward.mean):.1f})" for r in parts) + " |")
         print(rows[-1], flush=True)
+    candidate, inc_state = trainer.learner.actor_state(), copy.deepcopy(trainer.incumbent)
+    for scale in (1.0, 0.3, 0.1):
+        cells = [noisy_success(trainer, state, scale, battles) for state in (inc_state, candidate)]
+        print(f"with the collection noise × {scale:g}: incumbent {cells[0]:.1f} %, candidate {cells[1]:.1f} % "
+              f"(battles finished in 300 steps of {battles} envs, seed 999)", flush=True)
+    trainer.learner.load_actor_state(candidate)
     return rows
+
+
+def noisy_success(trainer: MADDPGTrainer, state: dict, eps_scale: float, battles: int, steps: int = 300) -> float:
+    """Success % of the actors ``state`` played *with* the learner's exploration noise (its eps × ``eps_scale``).
+
+    The same env seed and torch seed for every call, so two policies meet the same battles and
+    the same noise draws until their actions part them.
+    """
+    from torchrl.envs import InitTracker, TransformedEnv
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    learner = trainer.learner
+    learner.load_actor_state(state)
+    saved = {g: noise.eps.detach().clone() for g, noise in learner.noises.items()}
+    try:
+        for g, noise in learner.noises.items():
+            noise.eps.data.mul_(eps_scale)
+        env = TransformedEnv(trainer._env_fn(battles, 999), InitTracker())
+        torch.manual_seed(999)
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            rollout = env.rollout(steps, learner.exploration_policy, break_when_any_done=False)
+    finally:
+        for g, noise in learner.noises.items():
+            noise.eps.data.copy_(saved[g])
+    done = rollout["next", "done"].squeeze(-1)
+    return 100.0 * float(rollout["next", "episode", "win"].squeeze(-1)[done].float().mean()) if done.any() else float("nan")
 
 
 def climb(recipe, scenario: str, checkpoint: Path, gates: int, battles: int) -> list[str]:

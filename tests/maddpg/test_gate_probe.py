@@ -107,10 +107,14 @@ def test_heads_scores_each_part_of_the_candidate_on_the_same_battles(tmp_path, c
     ckpt = tmp_path / "start"
     assert probe.main(["--recipe", str(recipe), "--win", "0", "--checkpoint", str(ckpt), "--no-variants", "--heads",
                        "--drift-lrs", "0", "--drift-iterations", "2", "--drift-battles", "3"]) == 0
-    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 0 |")]
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith("| 0 |")]
     assert len(rows) == 1
     cells = [c.strip() for c in rows[0].strip("|").split("|")][2:]
     assert len(cells) == len(probe.HEAD_SWAPS) and len(set(cells)) == 1
+    noisy = [line for line in out.splitlines() if line.startswith("with the collection noise")]
+    assert len(noisy) == 3  # lr 0: the candidate is the incumbent, also with noise
+    assert all(line.split("incumbent ")[1].split(" %")[0] == line.split("candidate ")[1].split(" %")[0] for line in noisy)
 
     from uavswarm.maddpg.config import load_recipe
     from uavswarm.maddpg.models import MOTION_DIM
