@@ -756,11 +756,11 @@ class MADDPGTrainer:
         copies play the same ``eval_battles`` fresh noise-free battles each, in one batched
         env on the seed ``eval_seed + k`` of the ``k``-th gate on fresh battles, with common
         random numbers (:attr:`SwarmEnv.random_blocks <uavswarm.envs.SwarmEnv.random_blocks>`).
-        The copy with the highest ``(success rate, mean reward)`` becomes the incumbent, and
-        the learner's actors (with their targets and optimizer state) are set to it, when that
-        pair is above the incumbent's (:func:`paired_improvement`: a paired test on the
-        per-battle reward, no loss of success rate); otherwise the learner's actors are
-        restored to the incumbent. Before the incumbent wins any of the gate's battles there is
+        The copy that beats the incumbent by the largest margin in a paired test
+        (:func:`paired_improvement`: success rate not lower, a per-battle reward gain that the
+        spread across battles does not explain) becomes the incumbent, and the learner's
+        actors (with their targets and optimizer state) are set to it; when none does, the
+        learner's actors are restored to the incumbent. Before the incumbent wins any of the gate's battles there is
         nothing to protect: without a better copy the last copy becomes the incumbent and the
         learner trains on from it, as under the default gate. :meth:`track_best` sees the
         evaluation of the policy the learner goes on with. With ``train.gate_actor_lr`` the actors step at
@@ -952,7 +952,7 @@ class MADDPGTrainer:
             self._apply_gate_actor_lr()
 
 
-# ---------------------------------------------------------------------------- env factories
+# ---------------------------------------------------------------------------- the line-search gate's test
 #: One-sided 95 % normal quantile: the line-search gate's bar for a paired reward gain.
 LINE_GATE_Z = 1.645
 
@@ -1008,6 +1008,7 @@ def paired_improvement(incumbent: EvalResult, candidates: Sequence[EvalResult], 
     return best
 
 
+# ---------------------------------------------------------------------------- env factories
 def swarm_env(scenario: str, device: str, num_envs: int, seed: int) -> EnvBase:
     """The trainer's default env: ``SwarmEnv(scenario, num_envs=..., device=..., seed=...)``.
 
