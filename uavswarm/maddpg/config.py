@@ -282,6 +282,33 @@ class ReplayConfig(Config):
 _RAY_ADDRESS = re.compile(r"auto|(ray://)?[A-Za-z0-9_.-]+:[0-9]{1,5}")
 
 
+def check_ray_options(collector: str, ray_address: str | None, ray_gpus_per_collector: float | None) -> None:
+    """The Ray keys of a collector config (``TrainConfig``, the meta recipes' ``TaskConfig``): one-line errors.
+
+    Args:
+        collector: the config's ``collector`` value.
+        ray_address: its ``ray_address`` (needs ``collector = "ray"`` and a Ray address).
+        ray_gpus_per_collector: its ``ray_gpus_per_collector`` (needs ``collector = "ray"``, ``>= 0``).
+
+    Examples:
+        >>> check_ray_options("ray", "auto", 0.5)
+        >>> check_ray_options("direct", "auto", None)
+        Traceback (most recent call last):
+        uavswarm.config.ConfigError: ray_address='auto' needs collector = 'ray'
+    """
+    if ray_address is not None:
+        if collector != "ray":
+            raise ConfigError(f"ray_address={ray_address!r} needs collector = 'ray'")
+        if not _RAY_ADDRESS.fullmatch(ray_address):
+            raise ConfigError(
+                f"ray_address={ray_address!r} is not a Ray address ('auto', '<host>:<port>' or 'ray://<host>:<port>')"
+            )
+    if ray_gpus_per_collector is not None:
+        if collector != "ray":
+            raise ConfigError(f"ray_gpus_per_collector={ray_gpus_per_collector} needs collector = 'ray'")
+        check_range("ray_gpus_per_collector", ray_gpus_per_collector, 0.0)
+
+
 @dataclasses.dataclass
 class TrainConfig(Config):
     """The off-policy loop: environment, collector sizes, budget, checkpoints.
@@ -460,17 +487,8 @@ class TrainConfig(Config):
             raise ConfigError(
                 f"num_collectors={self.num_collectors} needs collector = 'process' or 'ray' (the direct backend is one collector)"
             )
-        if self.ray_address is not None:
-            if self.collector != "ray":
-                raise ConfigError(f"ray_address={self.ray_address!r} needs collector = 'ray'")
-            if not _RAY_ADDRESS.fullmatch(self.ray_address):
-                raise ConfigError(
-                    f"ray_address={self.ray_address!r} is not a Ray address ('auto', '<host>:<port>' or 'ray://<host>:<port>')"
-                )
+        check_ray_options(self.collector, self.ray_address, self.ray_gpus_per_collector)
         if self.ray_gpus_per_collector is not None:
-            if self.collector != "ray":
-                raise ConfigError(f"ray_gpus_per_collector={self.ray_gpus_per_collector} needs collector = 'ray'")
-            check_range("ray_gpus_per_collector", self.ray_gpus_per_collector, 0.0)
             if self.ray_gpus_per_collector > 0 and not self.device.startswith("cuda"):
                 raise ConfigError(
                     f"ray_gpus_per_collector={self.ray_gpus_per_collector} needs a cuda device (device={self.device!r})"

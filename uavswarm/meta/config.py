@@ -16,7 +16,7 @@ import dataclasses
 from typing import Any, Mapping
 
 from uavswarm.config import Config, ConfigError, check_choice, check_device, check_range
-from uavswarm.maddpg.config import _RAY_ADDRESS, ExplorationConfig, LoggerConfig, MADDPGConfig, NetworkConfig, ReplayConfig
+from uavswarm.maddpg.config import ExplorationConfig, LoggerConfig, MADDPGConfig, NetworkConfig, ReplayConfig, check_ray_options
 
 __all__ = [
     "MetaWeightsConfig",
@@ -248,17 +248,7 @@ class TaskConfig(Config):
                     f"collection_seeds='shared' needs collector = 'direct' (the {self.collector!r} workers "
                     "draw their noise from per-task seeds: use 'per_task')"
                 )
-        if self.ray_address is not None:
-            if self.collector != "ray":
-                raise ConfigError(f"ray_address={self.ray_address!r} needs collector = 'ray'")
-            if not _RAY_ADDRESS.fullmatch(self.ray_address):
-                raise ConfigError(
-                    f"ray_address={self.ray_address!r} is not a Ray address ('auto', '<host>:<port>' or 'ray://<host>:<port>')"
-                )
-        if self.ray_gpus_per_collector is not None:
-            if self.collector != "ray":
-                raise ConfigError(f"ray_gpus_per_collector={self.ray_gpus_per_collector} needs collector = 'ray'")
-            check_range("ray_gpus_per_collector", self.ray_gpus_per_collector, 0.0)
+        check_ray_options(self.collector, self.ray_address, self.ray_gpus_per_collector)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, where: str | None = None) -> "TaskConfig":
