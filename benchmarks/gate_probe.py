@@ -175,6 +175,26 @@ def run_variant(recipe, scenario: str, checkpoint: Path, every: int, lr: float, 
     return line
 
 
+def _candidate_trainer(recipe, scenario: str, checkpoint: Path, lr: float) -> MADDPGTrainer:
+    """The checkpoint's trainer with its learner's actors at the incumbent, stepping at ``lr`` (no gate_actor_lr)."""
+    trainer = _trainer(recipe.replace(train=recipe.train.replace(gate_actor_lr=None)), scenario)
+    trainer.load_checkpoint(checkpoint)
+    trainer.learner.load_actor_state(trainer.incumbent)
+    for group in trainer.learner.actor_optimizer.param_groups:
+        group["lr"] = lr if lr > 0 else 0.0
+    return trainer
+
+
+def _every_second_iteration(trainer: MADDPGTrainer, iterations: int):
+    """Collect and take the recipe's gradient steps ``iterations`` times (no gate); yield after every second."""
+    for it in range(1, iterations + 1):
+        trainer.collect(trainer.recipe.train.frames_per_batch)
+        for _ in range(trainer.recipe.maddpg.updates_per_batch):
+            trainer.train_step()
+        if it % 2 == 0:
+            yield it
+
+
 def drift(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, battles: int) -> list[str]:
     """Train a candidate from the checkpoint's incumbent with actor lr ``lr`` (no gate); table rows.
 
@@ -182,11 +202,7 @@ def drift(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, b
     fresh ``battles`` battles, the mean shift of each group's motion columns on the replay's first 20,000 observations and
     the share of changed attack targets there.
     """
-    trainer = _trainer(recipe.replace(train=recipe.train.replace(gate_actor_lr=None)), scenario)
-    trainer.load_checkpoint(checkpoint)
-    trainer.learner.load_actor_state(trainer.incumbent)
-    for group in trainer.learner.actor_optimizer.param_groups:
-        group["lr"] = lr if lr > 0 else 0.0
+    trainer = _candidate_trainer(recipe, scenario, checkpoint, lr)
     observations = trainer.replay_buffer[: min(20_000, len(trainer.replay_buffer))].clone()  # new data overwrite rows
     incumbent = copy.deepcopy(trainer.learner.actors)
 
@@ -197,12 +213,7 @@ def drift(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, b
     before = actions(incumbent)
     env = _paired_env(trainer._env_fn(2 * battles, 4242), 2)  # both policies meet the same battles, as in the gate
     rows = []
-    for it in range(1, iterations + 1):
-        trainer.collect(recipe.train.frames_per_batch)
-        for _ in range(recipe.maddpg.updates_per_batch):
-            trainer.train_step()
-        if it % 2:
-            continue
+    for it in _every_second_iteration(trainer, iterations):
         inc, cand = evaluate_population(trainer.learner.actors, [trainer.incumbent, trainer.learner.actor_state()],
                                         env, battles, 4242 + it)
         after = actions(trainer.learner.actors)
@@ -254,20 +265,11 @@ def spliced_policy(incumbent: nn.ModuleDict, candidate: nn.ModuleDict, swaps: di
 
 def heads(recipe, scenario: str, checkpoint: Path, lr: float, iterations: int, battles: int) -> list[str]:
     """Train a candidate from the incumbent (no gate) and score it one part at a time; table rows."""
-    trainer = _trainer(recipe.replace(train=recipe.train.replace(gate_actor_lr=None)), scenario)
-    trainer.load_checkpoint(checkpoint)
-    trainer.learner.load_actor_state(trainer.incumbent)
-    for group in trainer.learner.actor_optimizer.param_groups:
-        group["lr"] = lr
+    trainer = _candidate_trainer(recipe, scenario, checkpoint, lr)
     incumbent = copy.deepcopy(trainer.learner.actors)
     env = _paired_env(trainer._env_fn(len(HEAD_SWAPS) * battles, 4242), len(HEAD_SWAPS))
     rows = []
-    for it in range(1, iterations + 1):
-        trainer.collect(recipe.train.frames_per_batch)
-        for _ in range(recipe.maddpg.updates_per_batch):
-            trainer.train_step()
-        if it % 2:
-            continue
+    for it in _every_second_iteration(trainer, iterations):
         policies = [spliced_policy(incumbent, trainer.learner.actors, swaps) for swaps in HEAD_SWAPS.values()]
         result = evaluate(PopulationPolicy(policies, battles, list(incumbent)), env=env,
                           num_battles=len(policies) * battles, seed=4242 + it)
