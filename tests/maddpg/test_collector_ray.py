@@ -82,13 +82,9 @@ def test_checkpoint_round_trip(trainer, tmp_path):
     assert trainer.frames == frames + trainer.recipe.train.frames_per_batch
 
 
-def test_close_kills_the_actors_and_leaves_a_running_ray_up(trainer):
-    """close() ends the trainer's Ray actors (and TorchRL's weight-sync rendezvous actor),
-    keeps the Ray the program started, and is idempotent. (Closes the module's trainer: the
-    last test of it; its 2 actors hold the module Ray's 2 CPUs, so no second trainer fits.)"""
-    actors = list(trainer.collector.remote_collectors)
-    assert len(actors) == 2 and all(ray.get([a.__ray_ready__.remote() for a in actors], timeout=60))
-    assert any(a["name"].startswith("torchrl_weight_sync") for a in ray.util.list_named_actors(all_namespaces=True))
+def assert_close_ends_the_actors(trainer, actors) -> None:
+    """``trainer.close()`` kills ``actors`` and TorchRL's weight-sync rendezvous actor, keeps the
+    Ray the program started, and a second ``close()`` is harmless."""
     trainer.close()
     for actor in actors:
         with pytest.raises(ray.exceptions.RayActorError):
@@ -97,6 +93,16 @@ def test_close_kills_the_actors_and_leaves_a_running_ray_up(trainer):
     assert not [n for n in named if n.startswith("torchrl_weight_sync")], named
     assert ray.is_initialized()
     trainer.close()  # idempotent
+
+
+def test_close_kills_the_actors_and_leaves_a_running_ray_up(trainer):
+    """close() ends the trainer's Ray actors (and TorchRL's weight-sync rendezvous actor),
+    keeps the Ray the program started, and is idempotent. (Closes the module's trainer: the
+    last test of it; its 2 actors hold the module Ray's 2 CPUs, so no second trainer fits.)"""
+    actors = list(trainer.collector.remote_collectors)
+    assert len(actors) == 2 and all(ray.get([a.__ray_ready__.remote() for a in actors], timeout=60))
+    assert any(a["name"].startswith("torchrl_weight_sync") for a in ray.util.list_named_actors(all_namespaces=True))
+    assert_close_ends_the_actors(trainer, actors)
 
 
 _OWN_RAY = """

@@ -15,7 +15,7 @@ import torch
 
 ray = pytest.importorskip("ray")
 
-from tests.maddpg.test_collector_ray import local_ray  # noqa: E402,F401  (the module's local Ray)
+from tests.maddpg.test_collector_ray import assert_close_ends_the_actors, local_ray  # noqa: E402,F401  (the module's local Ray)
 from tests.meta.test_task_parallel import (  # noqa: E402
     assert_each_worker_plays_its_own_task_weights,
     assert_same_as_the_in_process_reference,
@@ -48,11 +48,4 @@ def test_close_kills_the_actors_and_leaves_the_running_ray_up(trainer):
     keeps the Ray the program started. (Closes the module's trainer: its last test.)"""
     actors = list(trainer.task_collectors.collector.remote_collectors)
     assert all(ray.get([a.__ray_ready__.remote() for a in actors], timeout=60))
-    trainer.close()
-    for actor in actors:
-        with pytest.raises(ray.exceptions.RayActorError):
-            ray.get(actor.__ray_ready__.remote(), timeout=60)
-    named = [a["name"] for a in ray.util.list_named_actors(all_namespaces=True)]
-    assert not [n for n in named if n.startswith("torchrl_weight_sync")], named
-    assert ray.is_initialized()
-    trainer.close()  # idempotent
+    assert_close_ends_the_actors(trainer, actors)
