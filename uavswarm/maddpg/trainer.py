@@ -1059,12 +1059,13 @@ class _RayWorkerCollector(Collector):
         return f"SwarmCollector(worker={self.worker_idx})"
 
 
-def _require_ray() -> None:
+def _require_ray(where: str = "train.collector") -> None:
+    """A one-line ConfigError naming the key ``where`` when the ray package is missing."""
     try:
-        import ray  # noqa: F401  (only with train.collector = "ray")
+        import ray  # noqa: F401  (only with a "ray" collector)
     except ImportError:
         raise ConfigError(
-            "train.collector='ray' needs the ray package: pip install 'uavswarm[distributed]' (or use collector 'process')"
+            f"{where}='ray' needs the ray package: pip install 'uavswarm[distributed]' (or use collector 'process')"
         ) from None
 
 

@@ -118,19 +118,6 @@ def task_env(env_factory: Callable, scenario: Any, num_envs: int, seed: int, dev
     return TaskEnv(env_factory(scenario, num_envs, seed, device))
 
 
-def _copy(policy):
-    return copy.deepcopy(policy)
-
-
-def _require_ray(where: str) -> None:
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        raise ConfigError(
-            f"{where}='ray' needs the ray package: pip install 'uavswarm[distributed]' (or use collector 'process')"
-        ) from None
-
-
 class TaskCollectors:
     """One TorchRL collector per task; :meth:`collect` gathers every task's batch at once.
 
@@ -200,6 +187,8 @@ class TaskCollectors:
                         "functools.partial of one, not a closure or a lambda"
                     ) from None
         if backend == "ray":
+            from uavswarm.maddpg.trainer import _require_ray
+
             _require_ray("tasks.collector")
         try:
             if backend == "direct":
@@ -217,7 +206,7 @@ class TaskCollectors:
                 from torchrl.weight_update import SharedMemWeightSyncScheme
 
                 self.collector = Collector(
-                    list(env_fns), None, policy_factory=[functools.partial(_copy, policy) for _ in env_fns],
+                    list(env_fns), None, policy_factory=[functools.partial(copy.deepcopy, policy) for _ in env_fns],
                     weight_sync_schemes={"policy": SharedMemWeightSyncScheme(per_worker_weights=True)},
                     num_collectors=self.num_tasks, sync=True, frames_per_batch=[frames_per_batch] * self.num_tasks,
                     total_frames=-1, device=self.device, backend="process",
